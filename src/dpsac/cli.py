@@ -85,6 +85,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     tr = sub.add_parser("train", help="train one run into <out>/<env>/<algo>/seed_<k>/")
     add_config_arguments(tr)
+    tr.add_argument(
+        "--seeds",
+        type=int,
+        nargs="+",
+        metavar="K",
+        help="train these seeds together in one process, their networks stacked (a population); each writes "
+        "its own <out>/<env>/<algo>/seed_<k>/ as a run alone would (instead of --seed)",
+    )
     mode = tr.add_argument_group("an existing run directory")
     mode.add_argument("--resume", action="store_true", help="continue the run from its latest checkpoint")
     mode.add_argument("--overwrite", action="store_true", help="delete the run directory and start again")
@@ -269,11 +277,19 @@ def _setup_logging(quiet: bool) -> None:
 
 def cmd_train(ns: argparse.Namespace) -> int:
     from dpsac.runs import CheckpointWriteError
-    from dpsac.train import DivergenceError, Interrupted, train
+    from dpsac.train import DivergenceError, Interrupted, train_population
 
     cfg = config_from_args(ns)
+    if ns.seeds is not None and cfg.seed != 0:
+        raise ConfigError(f"--seed {cfg.seed} and --seeds {' '.join(map(str, ns.seeds))} conflict: give one")
     try:
-        run_dir = train(cfg, resume=ns.resume, overwrite=ns.overwrite, progress=not ns.no_progress)
+        run_dirs = train_population(
+            cfg,
+            [cfg.seed] if ns.seeds is None else ns.seeds,
+            resume=ns.resume,
+            overwrite=ns.overwrite,
+            progress=not ns.no_progress,
+        )
     except DivergenceError as e:
         print(f"dpsac: {e}", file=sys.stderr)
         return EXIT_DIVERGED
@@ -286,7 +302,7 @@ def cmd_train(ns: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         print("dpsac: interrupted; continue the run with the same command and --resume", file=sys.stderr)
         return 130
-    print(run_dir)
+    print("\n".join(map(str, run_dirs)))
     return 0
 
 

@@ -329,8 +329,21 @@ def find_checkpoint(run_dir: Path) -> Path | None:
     return None
 
 
-def load_checkpoint(run_dir: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """The newest valid checkpoint; a corrupt newest one falls back to the previous one, with a warning."""
+def checkpoint_steps(run_dir: Path) -> list[int]:
+    """The steps of the generations on disk, newest first, as their metadata says (not yet verified)."""
+    steps = []
+    for name in (CHECKPOINT, CHECKPOINT_PREV):
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            steps.append(int(read_json(run_dir / name / "meta.json")["meta"]["step"]))
+    return steps
+
+
+def load_checkpoint(run_dir: Path, step: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """The newest valid checkpoint (at ``step``, if given); a corrupt one falls back to the one before, with a warning.
+
+    A population resumes all its seeds at one step: a kill between two seeds' checkpoint writes leaves
+    one seed a generation ahead, and ``step`` picks its previous generation.
+    """
     errors = []
     for name in (CHECKPOINT, CHECKPOINT_PREV):
         path = run_dir / name
@@ -341,10 +354,13 @@ def load_checkpoint(run_dir: Path) -> tuple[dict[str, np.ndarray], dict[str, Any
         except (OSError, ValueError, SafetensorError) as e:  # JSON and Unicode errors are ValueErrors
             errors.append(f"{name}: {e}")
             continue
+        if step is not None and meta.get("step") != step:
+            continue
         if errors:
             log.warning("%s; resuming from %s at step %s instead", errors[0], name, meta.get("step"))
         return arrays, meta
-    raise ConfigError(f"no valid checkpoint in {str(run_dir)!r}" + (f" ({'; '.join(errors)})" if errors else ""))
+    at = "" if step is None else f" at step {step}"
+    raise ConfigError(f"no valid checkpoint{at} in {str(run_dir)!r}" + (f" ({'; '.join(errors)})" if errors else ""))
 
 
 # --- pytrees <-> named arrays

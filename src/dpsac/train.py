@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
 import logging
 import math
 import signal
@@ -11,7 +12,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import gymnasium as gym
 import numpy as np
@@ -20,6 +21,9 @@ from dpsac import device as devices
 from dpsac import runs
 from dpsac.config import Config, ConfigError, resolve
 from dpsac.envs import EnvFactory, EnvSource, check_spaces, make_env
+
+if TYPE_CHECKING:
+    from dpsac.trackers import Trackers
 
 log = logging.getLogger("dpsac")
 
@@ -47,13 +51,62 @@ def episode_seed(seed: int, episode: int) -> int:
     return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
+class _Lane:
+    """One seed of the population: its task, buffer, random streams, run directory, logs and episode."""
+
+    eval_log: runs.CSVLog
+    progress_log: runs.CSVLog
+    tb: Trackers
+
+    def __init__(self, cfg: Config, run_dir: Path, source: EnvSource) -> None:
+        from dpsac.buffer import ReplayBuffer
+
+        self.cfg, self.run_dir = cfg, run_dir
+        self.env, self.spaces = make_env(source, cfg.seed)
+        # an instance serves training; evaluation gets its own copy, so episodes do not interleave
+        self.eval_env, _ = make_env(copy.deepcopy(self.env.unwrapped) if isinstance(source, gym.Env) else source)
+        self.buffer = ReplayBuffer(cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim, cfg.seed)
+        self.warmup_rng = np.random.Generator(np.random.PCG64([cfg.seed, 1]))  # uniform warm-up actions
+        self.episode = 0  # training episodes started
+        self.last_eval: float | None = None
+        self.diverged = False  # stopped with divergence.json; the other seeds of a population go on
+        self.divergence = ""  # why, for the DivergenceError the run ends with
+        self.obs = np.zeros(0, np.float32)
+        self.ep_return, self.ep_length = 0.0, 0
+        self.window_returns: list[float] = []
+        self.window_lengths: list[int] = []
+
+    def reset(self) -> None:
+        obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, self.episode))
+        self.obs = np.asarray(obs)
+        self.ep_return, self.ep_length = 0.0, 0
+
+    def env_step(self, act: np.ndarray) -> None:
+        """Act, store the transition, and start the next episode where this one ended."""
+        next_obs, rew, terminated, truncated, _ = self.env.step(act)
+        self.buffer.add(self.obs, act, float(rew) * self.cfg.reward_scale, next_obs, bool(terminated))
+        self.ep_return += float(rew)
+        self.ep_length += 1
+        self.obs = np.asarray(next_obs)
+        if terminated or truncated:
+            self.window_returns.append(self.ep_return)
+            self.window_lengths.append(self.ep_length)
+            self.episode += 1
+            self.reset()
+
+
 class Trainer:
-    """Holds one run's state; ``run()`` trains it to ``total_steps``. Built by ``train()``."""
+    """Trains a population of seeds (one seed is a single run) in lockstep; ``run()`` goes to ``total_steps``.
+
+    The seeds' networks are stacked along a leading axis and updated by one vmapped update; each seed has
+    its own task, buffer and random streams, and writes its own run directory exactly as a run alone would.
+    Built by ``train_population()``.
+    """
 
     def __init__(
         self,
-        cfg: Config,
-        run_dir: Path,
+        cfgs: Sequence[Config],
+        run_dirs: Sequence[Path],
         resume: bool,
         progress: bool,
         env: gym.Env | EnvFactory | None = None,
@@ -63,28 +116,22 @@ class Trainer:
         import jax.numpy as jnp
 
         from dpsac.agents import make_agent
-        from dpsac.buffer import ReplayBuffer
 
-        self.cfg, self.run_dir, self.progress, self.callbacks = cfg, run_dir, progress, list(callbacks)
+        self.cfg, self.progress, self.callbacks = cfgs[0], progress, list(callbacks)
+        cfg = self.cfg
         source: EnvSource = cfg.env if env is None else env
-        self.env, self.spaces = make_env(source, cfg.seed)
-        # an instance serves training; evaluation gets its own copy, so episodes do not interleave
-        self.eval_env, _ = make_env(copy.deepcopy(self.env.unwrapped) if isinstance(source, gym.Env) else source)
+        self.lanes = [_Lane(c, d, source) for c, d in zip(cfgs, run_dirs, strict=True)]
+        self.spaces = self.lanes[0].spaces
         self.stopped = False  # a callback asked to stop
         self.signal: int | None = None  # a SIGTERM or SIGINT to honour at the end of the current step
-        self.agent = make_agent(cfg, self.spaces)
-        k_init, self.act_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
-        self.state = self.agent.init(k_init)
-        self.buffer = ReplayBuffer(cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim, cfg.seed)
-        self.warmup_rng = np.random.Generator(np.random.PCG64([cfg.seed, 1]))  # uniform warm-up actions
-        self.step = 0  # environment steps taken
-        self.episode = 0  # training episodes started
+        self.agent = agent = make_agent(cfg, self.spaces)
+        keys = [jax.random.split(jax.random.PRNGKey(c.seed)) for c in cfgs]  # (init, acting) per seed
+        self.state = jax.vmap(agent.init)(jnp.stack([k[0] for k in keys]))
+        self.act_key = jnp.stack([k[1] for k in keys])
+        self.step = 0  # environment steps taken, by every seed
         self.train_time = 0.0  # seconds spent training, without evaluation, checkpoints and the compile
         self.compile_s: float | None = None
-        self.last_eval: float | None = None
         self.update_start = max(cfg.exploration_steps or 0, cfg.batch_size)
-
-        agent = self.agent
 
         def learn(state: Any, batch: dict[str, Any], acc: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
             # Sums and counts over the logging window. A sparse metric (TD3's policy loss, NaN on steps
@@ -100,28 +147,35 @@ class Trainer:
             key, sub = jax.random.split(key)
             return agent.explore(policy, obs[None], sub)[0], key
 
-        self._learn = jax.jit(learn, donate_argnums=(0, 2))
-        self._explore = jax.jit(explore)
+        self._learn = jax.jit(_over_lanes(learn, len(self.lanes)), donate_argnums=(0, 2))
+        self._explore = jax.jit(_over_lanes(explore, len(self.lanes)))
         self._greedy = jax.jit(lambda policy, obs: agent.greedy(policy, obs[None])[0])
-        batch_spec = {k: jax.ShapeDtypeStruct(*v) for k, v in self.buffer.batch_spec(cfg.batch_size).items()}
-        metric_shapes = jax.eval_shape(agent.update, self.state, batch_spec)[1]
+        self._lane_of = jax.jit(lambda tree, i: jax.tree.map(lambda x: x[i], tree))
+        batch_spec = {k: jax.ShapeDtypeStruct(*v) for k, v in self.lanes[0].buffer.batch_spec(cfg.batch_size).items()}
+        one = self._lane_of(self.state, 0)
+        metric_shapes = jax.eval_shape(agent.update, one, batch_spec)[1]
         self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
         self.acc = self._zero_acc()
 
         if resume:
             self._restore()
-        self.eval_log = runs.CSVLog(run_dir / "eval.csv", EVAL_COLUMNS)
-        self.progress_log = runs.CSVLog(run_dir / "progress.csv", self._progress_columns())
         from dpsac.trackers import Trackers
 
-        self.tb = Trackers(cfg, run_dir, purge_step=self.step if resume else None)  # TensorBoard, and W&B
+        for lane in self.lanes:
+            lane.eval_log = runs.CSVLog(lane.run_dir / "eval.csv", EVAL_COLUMNS)
+            lane.progress_log = runs.CSVLog(lane.run_dir / "progress.csv", self._progress_columns())
+            # TensorBoard, and W&B
+            lane.tb = Trackers(lane.cfg, lane.run_dir, purge_step=self.step if resume else None)
 
     # --- bookkeeping
 
     def _zero_acc(self) -> dict[str, Any]:
         import jax.numpy as jnp
 
-        return {k: (jnp.zeros(s, jnp.float32), jnp.zeros(s, jnp.int32)) for k, s in self.metric_shapes.items()}
+        n = len(self.lanes)
+        return {
+            k: (jnp.zeros((n, *s), jnp.float32), jnp.zeros((n, *s), jnp.int32)) for k, s in self.metric_shapes.items()
+        }
 
     def _progress_columns(self) -> list[str]:
         cols = ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length"]
@@ -129,58 +183,66 @@ class Trainer:
             cols += [k] if shape == () else [f"{k}_{i + 1}" for i in range(shape[0])]
         return cols
 
-    def _read_metrics(self) -> dict[str, float]:
+    def _metric_means(self) -> list[dict[str, float]]:
+        """Each seed's metrics averaged over the logging window so far."""
         sums = {k: (np.asarray(s), np.asarray(n)) for k, (s, n) in self.acc.items()}
-        self.acc = self._zero_acc()
-        out: dict[str, float] = {}
+        out: list[dict[str, float]] = [{} for _ in self.lanes]
         for k, (s, n) in sums.items():
             mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
-            if mean.shape == ():
-                out[k] = float(mean)
-            else:
-                out.update({f"{k}_{i + 1}": float(v) for i, v in enumerate(mean)})
+            for i, m in enumerate(mean):
+                if m.shape == ():
+                    out[i][k] = float(m)
+                else:
+                    out[i].update({f"{k}_{j + 1}": float(v) for j, v in enumerate(m)})
         return out
+
+    def _live(self) -> list[tuple[int, _Lane]]:
+        """The seeds still training (not diverged), with their index in the stacked state."""
+        return [(i, lane) for i, lane in enumerate(self.lanes) if not lane.diverged]
 
     # --- the loop
 
     def run(self) -> None:
         cfg = self.cfg
-        self._status("running")
+        for lane in self.lanes:
+            self._status(lane, "running")
         bar = _progress_bar(cfg.total_steps, self.step, self.progress)
-        obs = self._reset()
-        ep_return, ep_length = 0.0, 0
-        window_returns: list[float] = []
-        window_lengths: list[int] = []
+        for lane in self.lanes:
+            lane.reset()
         window_time, window_step, window_updates = self.train_time, self.step, 0
         policy = None  # the policy parameters, fetched once per update rather than per action
         try:
-            while self.step < cfg.total_steps:
+            live = self._live()
+            while self.step < cfg.total_steps and live:
                 t0 = time.perf_counter()
                 if self.step < cfg.exploration_steps:  # type: ignore[operator]
-                    act = self.warmup_rng.uniform(-1.0, 1.0, self.spaces.act_dim).astype(np.float32)
+                    acts = _stack(
+                        [
+                            lane.warmup_rng.uniform(-1.0, 1.0, self.spaces.act_dim).astype(np.float32)
+                            for lane in self.lanes
+                        ]
+                    )
                 else:
                     if policy is None:
                         policy = self.agent.policy_params(self.state)
+                    obs = _stack([lane.obs for lane in self.lanes])
                     act_j, self.act_key = self._explore(policy, obs, self.act_key)
-                    act = np.asarray(act_j)
-                    if not np.all(np.isfinite(act)):  # NaN parameters show here first: never step the task with them
-                        self._check_finite(self._read_metrics(), also=("action",))
-                next_obs, rew, terminated, truncated, _ = self.env.step(act)
-                self.buffer.add(obs, act, float(rew) * cfg.reward_scale, next_obs, bool(terminated))
-                ep_return += float(rew)
-                ep_length += 1
-                obs = next_obs
-                if terminated or truncated:
-                    window_returns.append(ep_return)
-                    window_lengths.append(ep_length)
-                    self.episode += 1
-                    obs = self._reset()
-                    ep_return, ep_length = 0.0, 0
+                    acts = np.asarray(act_j)
+                    # NaN parameters show here first: never step the task with them (a diverged seed's are NaN)
+                    if not np.all(np.isfinite(acts[[i for i, _ in live]])):
+                        means = self._metric_means()
+                        for i, lane in live:
+                            if not np.all(np.isfinite(acts[i])):
+                                self._check_finite(lane, means[i], also=("action",))
+                        live = self._live()
+                for i, lane in live:
+                    lane.env_step(acts[i])
                 self.step += 1
 
                 if self.step >= self.update_start:
                     for _ in range(cfg.updates_per_step):
-                        batch = self.buffer.sample(cfg.batch_size)
+                        samples = [lane.buffer.sample(cfg.batch_size) for lane in self.lanes]
+                        batch = {k: _stack([b[k] for b in samples]) for k in samples[0]}
                         if self.compile_s is None:
                             self.compile_s = self._first_update(batch)
                             t0 = time.perf_counter()  # the compile is reported apart, not in the speed
@@ -194,8 +256,7 @@ class Trainer:
                 if self.step % cfg.log_every == 0 or self.step == cfg.total_steps:
                     # speed over training time alone: evaluations, checkpoints and the compile are not in it
                     sps = (self.step - window_step) / max(self.train_time - window_time, 1e-9)
-                    self._log_progress(sps, window_updates, window_returns, window_lengths)
-                    window_returns, window_lengths = [], []
+                    self._log_progress(sps, window_updates)
                     window_time, window_step, window_updates = self.train_time, self.step, 0
                     bar.set_postfix_str(self._postfix(sps), refresh=False)
                 if self.step % cfg.eval_every == 0 or self.step == cfg.total_steps:
@@ -209,22 +270,29 @@ class Trainer:
                     break
                 if self.signal is not None:
                     raise Interrupted(self.signal, self.step)
-            self._write_policy()
-            self._status("stopped" if self.stopped else "done")
-        except DivergenceError:
-            self._status("diverged")
-            raise
+                live = self._live()
+            for i, lane in self._live():
+                self._write_policy(i, lane)
+                self._status(lane, "stopped" if self.stopped else "done")
+            diverged = [lane for lane in self.lanes if lane.diverged]
+            if diverged:
+                raise DivergenceError("; ".join(lane.divergence for lane in diverged))
         except (KeyboardInterrupt, Interrupted):
-            self._status("interrupted")
+            for _, lane in self._live():
+                self._status(lane, "interrupted")
+            raise
+        except DivergenceError:
             raise
         except BaseException as e:
-            self._status("failed", error=f"{type(e).__name__}: {e}")
+            for _, lane in self._live():
+                self._status(lane, "failed", error=f"{type(e).__name__}: {e}")
             raise
         finally:
             bar.close()
-            self.eval_log.close()
-            self.progress_log.close()
-            self.tb.close()
+            for lane in self.lanes:
+                lane.eval_log.close()
+                lane.progress_log.close()
+                lane.tb.close()
 
     def _first_update(self, batch: dict[str, np.ndarray]) -> float:
         import jax
@@ -236,153 +304,237 @@ class Trainer:
         log.info("compiled the update in %.1f s (reported apart from the training speed)", compile_s)
         return compile_s
 
-    def _reset(self) -> np.ndarray:
-        obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, self.episode))
-        return np.asarray(obs)
-
     def _postfix(self, sps: float | None) -> str:
         parts = [] if sps is None else [f"{sps:.0f} steps/s"]
-        if self.last_eval is not None:
-            parts.append(f"eval {self.last_eval:.1f}")
+        evals = [lane.last_eval for _, lane in self._live() if lane.last_eval is not None]
+        if evals:
+            parts.append(f"eval {np.mean(evals):.1f}" + (f" (mean of {len(evals)} seeds)" if len(evals) > 1 else ""))
         return ", ".join(parts)
 
-    def _log_progress(self, sps: float, updates: int, returns: list[float], lengths: list[int]) -> None:
-        metrics = self._read_metrics() if updates else {}
-        row: dict[str, Any] = {
-            "step": self.step,
-            "wall_time": round(self.train_time, 3),
-            "sps": round(sps, 2),
-            "updates": updates,
-            "episodes": self.episode,
-            "train_return": float(np.mean(returns)) if returns else "",
-            "train_length": float(np.mean(lengths)) if lengths else "",
-            **metrics,
-        }
-        self._check_finite(metrics)
-        self.progress_log.append(row)
-        for k, v in row.items():
-            if k != "step" and isinstance(v, int | float) and math.isfinite(v):
-                self.tb.add_scalar(f"train/{k}", v, self.step)
+    def _log_progress(self, sps: float, updates: int) -> None:
+        means = self._metric_means() if updates else [{} for _ in self.lanes]
+        self.acc = self._zero_acc()
+        for i, lane in self._live():
+            metrics = means[i]
+            returns, lengths = lane.window_returns, lane.window_lengths
+            row: dict[str, Any] = {
+                "step": self.step,
+                "wall_time": round(self.train_time, 3),
+                "sps": round(sps, 2),
+                "updates": updates,
+                "episodes": lane.episode,
+                "train_return": float(np.mean(returns)) if returns else "",
+                "train_length": float(np.mean(lengths)) if lengths else "",
+                **metrics,
+            }
+            lane.window_returns, lane.window_lengths = [], []
+            if not self._check_finite(lane, metrics):
+                continue
+            lane.progress_log.append(row)
+            for k, v in row.items():
+                if k != "step" and isinstance(v, int | float) and math.isfinite(v):
+                    lane.tb.add_scalar(f"train/{k}", v, self.step)
 
-    def _check_finite(self, metrics: dict[str, float], also: tuple[str, ...] = ()) -> None:
-        """Stop the run if a loss, Q-value, temperature... (or, via ``also``, the action) is non-finite."""
+    def _check_finite(self, lane: _Lane, metrics: dict[str, float], also: tuple[str, ...] = ()) -> bool:
+        """Stop a seed whose loss, Q-value, temperature... (or, via ``also``, action) is non-finite.
+
+        Its ``divergence.json`` and status say so and its last good checkpoint is kept; the other seeds of
+        a population go on, and the run ends with DivergenceError once they are done.
+        """
         sparse = self.agent.sparse_metrics
         bad = [*also, *(k for k, v in metrics.items() if k not in sparse and not math.isfinite(v))]
-        if bad:
-            runs.atomic_write_json(
-                self.run_dir / "divergence.json",
-                {"step": self.step, "non_finite": bad, "metrics": {k: repr(v) for k, v in metrics.items()}},
-            )
-            raise DivergenceError(
-                f"run diverged at step {self.step}: {', '.join(bad)} became non-finite; diagnostics in "
-                f"{self.run_dir / 'divergence.json'}, last good checkpoint kept"
-            )
+        if not bad:
+            return True
+        runs.atomic_write_json(
+            lane.run_dir / "divergence.json",
+            {"step": self.step, "non_finite": bad, "metrics": {k: repr(v) for k, v in metrics.items()}},
+        )
+        lane.diverged = True
+        lane.divergence = (
+            f"run diverged at step {self.step}: {', '.join(bad)} became non-finite; diagnostics in "
+            f"{lane.run_dir / 'divergence.json'}, last good checkpoint kept"
+        )
+        self._status(lane, "diverged")
+        if len(self.lanes) > 1:  # the others go on; a run alone says it once, in the DivergenceError
+            log.error("seed %d: %s", lane.cfg.seed, lane.divergence)
+        return False
 
     def _evaluate(self) -> None:
         from dpsac.evaluate import eval_seed, run_episodes
 
-        t = time.perf_counter()
-        policy = self.agent.policy_params(self.state)
-        returns, lengths = run_episodes(
-            lambda o: np.asarray(self._greedy(policy, o)),
-            self.eval_env,
-            self.cfg.eval_episodes,
-            eval_seed(self.cfg.seed),
-        )
-        self.last_eval = float(np.mean(returns))
-        row = {
-            "step": self.step,
-            "return_mean": self.last_eval,
-            "return_std": float(np.std(returns)),
-            "returns": returns,
-            "lengths": lengths,
-            "wall_time": round(self.train_time, 3),
-        }
-        self.eval_log.append(row)
-        self.tb.add_scalar("eval/return_mean", self.last_eval, self.step)
-        self.tb.add_scalar("eval/return_std", float(np.std(returns)), self.step)
-        self.tb.flush()
-        log.info(
-            "step %d: eval return %.1f +- %.1f over %d episodes (%.1f s)",
-            self.step,
-            self.last_eval,
-            float(np.std(returns)),
-            len(returns),
-            time.perf_counter() - t,
-        )
-        self._status("running")
-        for callback in self.callbacks:
-            if callback({**row, "run_dir": self.run_dir}) is False:
-                self.stopped = True
+        rows = []
+        for i, lane in self._live():
+            t = time.perf_counter()
+            policy = self._lane_of(self.agent.policy_params(self.state), i)
+
+            def act(o: np.ndarray, policy: Any = policy) -> np.ndarray:
+                return np.asarray(self._greedy(policy, o))
+
+            returns, lengths = run_episodes(
+                act,
+                lane.eval_env,
+                self.cfg.eval_episodes,
+                eval_seed(lane.cfg.seed),
+            )
+            lane.last_eval = float(np.mean(returns))
+            row = {
+                "step": self.step,
+                "return_mean": lane.last_eval,
+                "return_std": float(np.std(returns)),
+                "returns": returns,
+                "lengths": lengths,
+                "wall_time": round(self.train_time, 3),
+            }
+            lane.eval_log.append(row)
+            lane.tb.add_scalar("eval/return_mean", lane.last_eval, self.step)
+            lane.tb.add_scalar("eval/return_std", float(np.std(returns)), self.step)
+            lane.tb.flush()
+            log.info(
+                "%sstep %d: eval return %.1f +- %.1f over %d episodes (%.1f s)",
+                f"seed {lane.cfg.seed}: " if len(self.lanes) > 1 else "",
+                self.step,
+                lane.last_eval,
+                float(np.std(returns)),
+                len(returns),
+                time.perf_counter() - t,
+            )
+            self._status(lane, "running")
+            rows.append((lane, row))
+        # after every seed's evaluation, so that a stop leaves the whole population at this step
+        for lane, row in rows:
+            for callback in self.callbacks:
+                if callback({**row, "run_dir": lane.run_dir}) is False:
+                    self.stopped = True
 
     # --- persistence
 
-    def _status(self, state: str, error: str | None = None) -> None:
+    def _status(self, lane: _Lane, state: str, error: str | None = None) -> None:
         steps_trained = max(self.step - self.update_start, 0)
         runs.atomic_write_json(
-            self.run_dir / "status.json",
+            lane.run_dir / "status.json",
             {
                 "state": state,
                 "step": self.step,
                 "total_steps": self.cfg.total_steps,
-                "last_eval": self.last_eval,
+                "last_eval": lane.last_eval,
                 "compile_s": self.compile_s,
                 "train_time_s": round(self.train_time, 3),
                 "sps": round(self.step / self.train_time, 2) if self.train_time > 0 else None,
                 "steps_with_updates": steps_trained,
+                "population": [ln.cfg.seed for ln in self.lanes] if len(self.lanes) > 1 else None,
                 "error": error,
                 "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             },
         )
 
     def _checkpoint(self) -> None:
-        arrays = runs.flatten_named(self.state, "agent")
-        arrays.update({f"buffer.{k}": v for k, v in self.buffer.state_arrays().items()})
-        arrays["act_key"] = np.asarray(self.act_key)
-        meta = {
-            "step": self.step,
-            "episode": self.episode,
-            "train_time": self.train_time,
-            "compile_s": self.compile_s,
-            "last_eval": self.last_eval,
-            "buffer": self.buffer.state_meta(),
-            "warmup_rng": self.warmup_rng.bit_generator.state,
-        }
-        runs.save_checkpoint(self.run_dir, arrays, meta)
+        for i, lane in self._live():
+            arrays = runs.flatten_named(self._lane_of(self.state, i), "agent")
+            arrays.update({f"buffer.{k}": v for k, v in lane.buffer.state_arrays().items()})
+            arrays["act_key"] = np.asarray(self.act_key[i])
+            meta = {
+                "step": self.step,
+                "episode": lane.episode,
+                "train_time": self.train_time,
+                "compile_s": self.compile_s,
+                "last_eval": lane.last_eval,
+                "buffer": lane.buffer.state_meta(),
+                "warmup_rng": lane.warmup_rng.bit_generator.state,
+            }
+            runs.save_checkpoint(lane.run_dir, arrays, meta)
+
+    def _resume_step(self) -> int | None:
+        """The step every seed can resume at: the newest one all hold a checkpoint of; None: start afresh.
+
+        A kill between two seeds' checkpoint writes leaves some a generation ahead; they go back to their
+        previous generation. A seed killed before its first checkpoint restarts the population from step 0.
+        """
+        held = [runs.checkpoint_steps(lane.run_dir) for lane in self.lanes]
+        if len(self.lanes) == 1:
+            return held[0][0] if held[0] else None
+        # a seed with no checkpoint, or only its first, may also start again from step 0
+        options = [set(h) | ({0} if len(h) < 2 else set()) for h in held]
+        common = set.intersection(*options)
+        if not common:
+            where = ", ".join(f"seed {lane.cfg.seed}: {h or 'none'}" for lane, h in zip(self.lanes, held, strict=True))
+            raise ConfigError(
+                f"cannot resume this population: its seeds hold checkpoints at different steps ({where}); "
+                "resume each seed alone with --seed K --resume"
+            )
+        step = max(common)
+        return None if step == 0 else step
 
     def _restore(self) -> None:
+        import jax
         import jax.numpy as jnp
 
-        if runs.find_checkpoint(self.run_dir) is None:
-            # killed before its first checkpoint: nothing to continue, so start again and keep no stale rows
-            log.warning("%s has no checkpoint yet: starting it again from step 0", self.run_dir)
-            for name in ("eval.csv", "progress.csv"):
-                runs.CSVLog.truncate_after(self.run_dir / name, 0)
+        step = self._resume_step()
+        if step is None:
+            # killed before a first checkpoint: nothing to continue, so start again and keep no stale rows
+            for lane in self.lanes:
+                log.warning("%s has no checkpoint to continue: starting it again from step 0", lane.run_dir)
+                for name in ("eval.csv", "progress.csv"):
+                    runs.CSVLog.truncate_after(lane.run_dir / name, 0)
             return
-        arrays, meta = runs.load_checkpoint(self.run_dir)
-        try:
-            self.state = runs.unflatten_named(self.state, arrays, "agent")
-            self.buffer.load_state(
-                {k[len("buffer.") :]: v for k, v in arrays.items() if k.startswith("buffer.")}, meta["buffer"]
-            )
-            self.act_key = jnp.asarray(arrays["act_key"])
-            self.warmup_rng.bit_generator.state = meta["warmup_rng"]
-        except (KeyError, ValueError, TypeError) as e:
-            raise ConfigError(f"the checkpoint in {str(self.run_dir)!r} does not fit this configuration: {e}") from e
+        states, act_keys, metas = [], [], []
+        for i, lane in enumerate(self.lanes):
+            # one seed alone takes its newest valid checkpoint (falling back past a corrupt one)
+            arrays, meta = runs.load_checkpoint(lane.run_dir, step if len(self.lanes) > 1 else None)
+            if len(self.lanes) > 1 and runs.checkpoint_steps(lane.run_dir)[0] != step:
+                log.warning("%s goes back to its checkpoint at step %d, where all seeds have one", lane.run_dir, step)
+            try:
+                states.append(runs.unflatten_named(self._lane_of(self.state, i), arrays, "agent"))
+                lane.buffer.load_state(
+                    {k[len("buffer.") :]: v for k, v in arrays.items() if k.startswith("buffer.")}, meta["buffer"]
+                )
+                act_keys.append(jnp.asarray(arrays["act_key"]))
+                lane.warmup_rng.bit_generator.state = meta["warmup_rng"]
+            except (KeyError, ValueError, TypeError) as e:
+                raise ConfigError(
+                    f"the checkpoint in {str(lane.run_dir)!r} does not fit this configuration: {e}"
+                ) from e
+            # the interrupted episode cannot be restored (the simulator's state is not saved): start the next one
+            lane.episode = int(meta["episode"]) + 1
+            lane.last_eval = meta["last_eval"]
+            metas.append(meta)
+        self.state = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
+        self.act_key = jnp.stack(act_keys)
+        meta = metas[0]
         self.step = int(meta["step"])
-        # the interrupted episode cannot be restored (the simulator's state is not saved): start the next one
-        self.episode = int(meta["episode"]) + 1
         self.train_time = float(meta["train_time"])
         self.compile_s = meta["compile_s"]
-        self.last_eval = meta["last_eval"]
-        for name in ("eval.csv", "progress.csv"):
-            runs.CSVLog.truncate_after(self.run_dir / name, self.step)
-        log.info("resumed %s at step %d", self.run_dir, self.step)
+        for lane in self.lanes:
+            for name in ("eval.csv", "progress.csv"):
+                runs.CSVLog.truncate_after(lane.run_dir / name, self.step)
+            log.info("resumed %s at step %d", lane.run_dir, self.step)
 
-    def _write_policy(self) -> None:
+    def _write_policy(self, i: int, lane: _Lane) -> None:
         from dpsac.policy import save_agent_policy
 
-        save_agent_policy(self.run_dir, self.cfg, self.spaces, self.agent.policy_params(self.state), self.step)
+        policy = self._lane_of(self.agent.policy_params(self.state), i)
+        save_agent_policy(lane.run_dir, lane.cfg, self.spaces, policy, self.step)
+
+
+def _over_lanes(f: Callable[..., Any], n: int) -> Callable[..., Any]:
+    """``f`` mapped over the leading (seed) axis of every argument and result.
+
+    One seed calls ``f`` itself on the squeezed arrays: a vmap over one lane measured up to 15% slower
+    on CPU, and the squeeze is free inside the jit.
+    """
+    import jax
+
+    if n > 1:
+        return jax.vmap(f)
+
+    def one(*args: Any) -> Any:
+        return jax.tree.map(lambda x: x[None], f(*jax.tree.map(lambda x: x[0], args)))
+
+    return one
+
+
+def _stack(arrays: list[np.ndarray]) -> np.ndarray:
+    """The seeds' arrays along a new leading axis; one seed's is a view, not a copy."""
+    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
 
 
 def _progress_bar(total: int, initial: int, enabled: bool) -> Any:
@@ -416,13 +568,51 @@ def train(
     ``callbacks``: called after each evaluation with its eval.csv row (plus ``run_dir``); one that returns
     ``False`` stops the run there (it is checkpointed and its policy written; ``--resume`` goes on).
     """
-    cfg = resolve(cfg)
-    run_dir = runs.run_dir_for(cfg.out, cfg)
-    resuming = runs.prepare_run_dir(run_dir, cfg, resume=resume, overwrite=overwrite)
-    devices.configure_threads(cfg.threads, cfg.device)
+    return train_population(
+        cfg, [cfg.seed], resume=resume, overwrite=overwrite, progress=progress, env=env, callbacks=callbacks
+    )[0]
+
+
+def train_population(
+    cfg: Config,
+    seeds: Sequence[int],
+    *,
+    resume: bool = False,
+    overwrite: bool = False,
+    progress: bool = True,
+    env: EnvFactory | gym.Env | None = None,
+    callbacks: Sequence[EvalCallback] = (),
+) -> list[Path]:
+    """Train one run per seed in one process, their networks stacked, and return their run directories.
+
+    Each seed has its own task, buffer and random streams and writes ``<out>/<env>/<algo>/seed_<k>/``
+    exactly as ``train`` with that seed would; its results match a run alone to float rounding (the
+    stacked matmuls may round differently). ``cfg.seed`` is ignored. ``env`` must be an id or a factory:
+    one instance cannot serve several seeds. A callback that returns ``False`` stops every seed at that
+    evaluation. A seed that diverges stops alone; the others go on, and DivergenceError is raised at the end.
+    """
+    seeds = list(seeds)
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seeds={seeds} is invalid: give one or more distinct seeds")
+    if isinstance(env, gym.Env) and len(seeds) > 1:
+        raise ConfigError(
+            f"env={env!r} is invalid for {len(seeds)} seeds: one instance cannot serve several; pass a factory"
+        )
+    cfgs = [resolve(dataclasses.replace(cfg, seed=s)) for s in seeds]
+    run_dirs = [runs.run_dir_for(c.out, c) for c in cfgs]
+    resuming = [
+        runs.prepare_run_dir(d, c, resume=resume, overwrite=overwrite) for c, d in zip(cfgs, run_dirs, strict=True)
+    ]
+    if len(set(resuming)) > 1:
+        fresh = [c.seed for c, r in zip(cfgs, resuming, strict=True) if not r]
+        raise ConfigError(
+            f"cannot resume this population: seeds {fresh} have no run to resume while the others do; "
+            "resume the others alone (--seed K --resume) or start all again with --overwrite"
+        )
+    devices.configure_threads(cfgs[0].threads, cfgs[0].device)
     import jax
 
-    dev = devices.select_device(cfg.device)
+    dev = devices.select_device(cfgs[0].device)
     with contextlib.suppress(Exception):  # a cache is an optimisation: never fail a run over it
         devices.enable_compilation_cache()
     if env is None or not isinstance(env, gym.Env):
@@ -430,28 +620,26 @@ def train(
         probe.close()
     else:
         spaces = check_spaces(cfg.env, env)
-    if overwrite:
-        runs.clear_run_dir(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
     target_entropy = -spaces.act_dim if cfg.target_entropy is None else cfg.target_entropy
-    if not resuming:
-        runs.atomic_write_json(
-            run_dir / "config.json",
-            runs.provenance(
-                cfg,
-                {
-                    "target_entropy": target_entropy,
-                    "polyak": cfg.polyak,
-                    "spaces": spaces.to_dict(),
-                    "device": str(dev),
-                },
-            ),
-        )
+    for c, run_dir, resumed in zip(cfgs, run_dirs, resuming, strict=True):
+        if overwrite:
+            runs.clear_run_dir(run_dir)
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if not resumed:
+            derived: dict[str, Any] = {
+                "target_entropy": target_entropy,
+                "polyak": c.polyak,
+                "spaces": spaces.to_dict(),
+                "device": str(dev),
+            }
+            if len(seeds) > 1:
+                derived["population"] = seeds  # trained together, in one process
+            runs.atomic_write_json(run_dir / "config.json", runs.provenance(c, derived))
     with jax.default_device(dev):
-        trainer = Trainer(cfg, run_dir, resume=resuming, progress=progress, env=env, callbacks=callbacks)
+        trainer = Trainer(cfgs, run_dirs, resume=resuming[0], progress=progress, env=env, callbacks=callbacks)
         with _deferred_signals(trainer):
             trainer.run()
-    return run_dir
+    return run_dirs
 
 
 @contextlib.contextmanager
@@ -480,4 +668,4 @@ def _deferred_signals(trainer: Trainer) -> Iterator[None]:
             signal.signal(s, h)
 
 
-__all__ = ["ConfigError", "DivergenceError", "Interrupted", "Trainer", "train"]
+__all__ = ["ConfigError", "DivergenceError", "Interrupted", "Trainer", "train", "train_population"]
