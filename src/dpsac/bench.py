@@ -12,21 +12,30 @@ from the optional extra ``pip install 'dpsac[bench]'`` (PyTorch as ``torch==2.13
 
 Update only: one jitted update on a fixed minibatch, in ms, next to its floor: the update's FLOPs as XLA
 counts them for these shapes, divided by this machine's measured float32 matmul peak.
+
+Population: DP-SAC trained as populations of ``--population`` sizes (``dpsac train --seeds``), each in one
+process: steps/s per seed and together, and the peak resident memory, whose increments show the cost of
+each added seed. Sweep (CPU): two runs as a local ``dpsac sweep``, one per core with one thread each,
+against one run alone with one thread: the aggregate should be close to twice the one-core rate.
+
+    dpsac bench --device cuda --only population --population 1 20     # on a GPU machine
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import itertools
 import json
 import os
 import subprocess
 import sys
 import tempfile
 import time
+from pathlib import Path
 from typing import Any, cast
 
-from dpsac.config import Algo
+from dpsac.config import Algo, Device
 
 HIDDEN = (256, 256)
 BATCH = 256
@@ -44,9 +53,13 @@ def _xla_threads(threads: int) -> None:
 # --- workers: each runs in its own process and prints one JSON line
 
 
-def _worker_ours(algo: str, env_id: str, warmup: int, steps: int, skip: int) -> dict[str, Any]:
-    from dpsac import Config, train
+def _worker_ours(
+    algo: str, env_id: str, warmup: int, steps: int, skip: int, seeds: int = 1, device: str = "cpu"
+) -> dict[str, Any]:
+    """dpsac's trainer, as ``dpsac train`` runs it; ``seeds`` > 1 trains a population in this one process."""
+    from dpsac import Config
     from dpsac.runs import read_csv
+    from dpsac.train import train_population
 
     log_every = 250
     with tempfile.TemporaryDirectory(prefix="dpsac-bench-") as out:
@@ -62,15 +75,65 @@ def _worker_ours(algo: str, env_id: str, warmup: int, steps: int, skip: int) -> 
             buffer_size=warmup + steps,
             hidden=HIDDEN,
             batch_size=BATCH,
+            device=cast(Device, device),
             out=out,
         )
-        run_dir = train(cfg, progress=False)
+        run_dir = train_population(cfg, list(range(seeds)), progress=False)[0]
         rows = [r for r in read_csv(run_dir / "progress.csv") if int(r["step"]) >= warmup + skip]
         status = json.loads((run_dir / "status.json").read_text())
+        # a seed's whole state (networks, optimisers, temperature, keys, its buffer's contents), as checkpointed
+        state_mib = (run_dir / "checkpoint" / "state.safetensors").stat().st_size / 2**20
     # wall_time is training time: acting, stepping, storing, updating, logging; not the compile or evaluation
     first, last = rows[0], rows[-1]
     sps = (int(last["step"]) - int(first["step"])) / (float(last["wall_time"]) - float(first["wall_time"]))
-    return {"sps": sps, "compile_s": status["compile_s"]}
+    return {
+        "sps": sps,
+        "aggregate_sps": sps * seeds,
+        "compile_s": status["compile_s"],
+        "rss_mib": _rss_mib(),
+        "state_mib": state_mib,
+    }
+
+
+def _rss_mib() -> float:
+    """This process's resident memory now (Linux), after training: what the run holds, not a compile's peak."""
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _worker_sweep(algo: str, env_id: str, warmup: int, steps: int, skip: int, runs: int) -> dict[str, Any]:
+    """``runs`` seeds as a local ``dpsac sweep``: one process per core, each pinned there with 1 thread."""
+    from dpsac import sweep
+    from dpsac.runs import read_csv, run_dir_for
+
+    with tempfile.TemporaryDirectory(prefix="dpsac-bench-") as out:
+        overrides = {
+            "total_steps": warmup + steps,
+            "exploration_steps": warmup,
+            "eval_every": warmup + steps,
+            "eval_episodes": 1,
+            "log_every": 250,
+            "checkpoint_every": 10**9,
+            "buffer_size": warmup + steps,
+            "hidden": HIDDEN,
+            "batch_size": BATCH,
+            "device": "cpu",
+        }
+        p = sweep.plan(out=out, algos=[algo], envs=[env_id], seeds=list(range(runs)), overrides=overrides)
+        result = sweep.run(p, workers=runs, report=lambda line: None)
+        if result.exit_code != 0:
+            raise RuntimeError(result.summary())
+        # the runs overlap in time only while all of them train: measure each over the same step window
+        rates = []
+        for cfg in p.configs:
+            rows = [r for r in read_csv(run_dir_for(out, cfg) / "progress.csv") if int(r["step"]) >= warmup + skip]
+            first, last = rows[0], rows[-1]
+            rates.append(
+                (int(last["step"]) - int(first["step"])) / (float(last["wall_time"]) - float(first["wall_time"]))
+            )
+    return {"sps": rates, "aggregate_sps": sum(rates)}
 
 
 def _worker_theirs(
@@ -171,9 +234,11 @@ def _matmul_peak() -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
 
 
-def _run_worker(args: list[str], threads: int, timeout: float = 3_600) -> dict[str, Any] | str:
+def _run_worker(args: list[str], threads: int, device: str = "cpu", timeout: float = 3_600) -> dict[str, Any] | str:
     """One benchmark in a fresh process (thread settings take effect only before JAX/PyTorch start)."""
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "DPSAC_BENCH_THREADS": str(threads)}
+    env = {**os.environ, "DPSAC_BENCH_THREADS": str(threads)}
+    if device == "cpu":
+        env["JAX_PLATFORMS"] = "cpu"
     proc = subprocess.run(
         [sys.executable, "-m", "dpsac.bench", "--worker", *args],
         capture_output=True,
@@ -194,10 +259,11 @@ def _installed(lib: str) -> bool:
     return importlib.util.find_spec({"sb3": "stable_baselines3", "sbx": "sbx"}[lib]) is not None
 
 
-def run(env_id: str, threads: int, warmup: int, steps: int, skip: int, only: str | None, libs: list[str]) -> int:
+def run(ns: argparse.Namespace) -> int:
+    env_id, threads, device, only = ns.env, ns.threads, ns.device, ns.only
     print(
-        f"dpsac bench: {env_id}, {threads} thread(s), MLP {HIDDEN}, batch {BATCH}, 1 update/step; "
-        f"{steps} steps after {warmup} warm-up steps, the first {skip} learning steps left out"
+        f"dpsac bench: {env_id}, {threads} thread(s), device {device}, MLP {HIDDEN}, batch {BATCH}, 1 update/step; "
+        f"{ns.steps} steps after {ns.warmup} warm-up steps, the first {ns.skip} learning steps left out"
     )
     if only in (None, "memory"):
         from dpsac.buffer import ReplayBuffer
@@ -211,7 +277,7 @@ def run(env_id: str, threads: int, warmup: int, steps: int, skip: int, only: str
     if only in (None, "update"):
         print("\nupdate only (ms per update; floor = XLA's FLOP count / measured matmul peak)")
         for algo in ("sac", "dpsac", "td3"):
-            r = _run_worker(["update", algo, env_id, "300"], threads)
+            r = _run_worker(["update", algo, env_id, "300"], threads, device)
             if isinstance(r, str):
                 print(f"  {algo:6s} {r}")
                 continue
@@ -221,38 +287,95 @@ def run(env_id: str, threads: int, warmup: int, steps: int, skip: int, only: str
                 f"   floor {floor:.2f} ms   {r['ms'] / floor:.2f}x the floor"
             )
     if only in (None, "e2e"):
-        print("\nend to end (environment steps per second)")
-        sps: dict[str, float] = {}
-        for name in libs:
-            if name in OURS:
-                r = _run_worker(["ours", name, env_id, str(warmup), str(steps), str(skip)], threads)
-                label = f"dpsac {name}"
-            else:
-                lib, algo = name.split("-")
-                label = f"{lib} {algo}"
-                if not _installed(lib):
-                    print(f"  {label:12s} not installed (pip install 'dpsac[bench]')")
-                    continue
-                r = _run_worker(
-                    ["theirs", lib, algo, env_id, str(warmup), str(steps), str(skip), str(threads)], threads
-                )
-            if isinstance(r, str):
-                print(f"  {label:12s} {r}")
-                continue
-            sps[name] = r["sps"]
-            print(f"  {label:12s} {r['sps']:8.1f} steps/s", flush=True)
-        print("\nratios, ours / theirs (measured above, in this one invocation)")
-        for ours, theirs in [
-            ("sac", "sb3-sac"),
-            ("sac", "sbx-sac"),
-            ("dpsac", "sb3-sac"),
-            ("dpsac", "sbx-sac"),
-            ("td3", "sb3-td3"),
-            ("td3", "sbx-td3"),
-        ]:
-            if ours in sps and theirs in sps:
-                print(f"  dpsac {ours:5s} / {theirs:8s} {sps[ours] / sps[theirs]:5.2f}x")
+        _end_to_end(ns)
+    if only in (None, "population"):
+        _population(ns)
+    if only in (None, "sweep") and device == "cpu":
+        _sweep(ns)
     return 0
+
+
+def _ours(
+    ns: argparse.Namespace, algo: str, threads: int, seeds: int = 1, steps: int | None = None
+) -> dict[str, Any] | str:
+    args = [
+        algo,
+        ns.env,
+        str(ns.warmup),
+        str(ns.steps if steps is None else steps),
+        str(ns.skip),
+        str(seeds),
+        ns.device,
+    ]
+    return _run_worker(["ours", *args], threads, ns.device)
+
+
+def _end_to_end(ns: argparse.Namespace) -> None:
+    print("\nend to end (environment steps per second)")
+    sps: dict[str, float] = {}
+    for name in ns.libs:
+        if name in OURS:
+            r = _ours(ns, name, ns.threads)
+            label = f"dpsac {name}"
+        else:
+            lib, algo = name.split("-")
+            label = f"{lib} {algo}"
+            if not _installed(lib):
+                print(f"  {label:12s} not installed (pip install 'dpsac[bench]')")
+                continue
+            args = [lib, algo, ns.env, str(ns.warmup), str(ns.steps), str(ns.skip), str(ns.threads)]
+            r = _run_worker(["theirs", *args], ns.threads, ns.device)
+        if isinstance(r, str):
+            print(f"  {label:12s} {r}")
+            continue
+        sps[name] = r["sps"]
+        print(f"  {label:12s} {r['sps']:8.1f} steps/s", flush=True)
+    pairs = [(o, t) for o in ("sac", "dpsac", "td3") for t in ("sb3-sac", "sbx-sac", "sb3-td3", "sbx-td3")]
+    pairs = [(o, t) for o, t in pairs if (o == "td3") == t.endswith("td3") and o in sps and t in sps]
+    if pairs:
+        print("\nratios, ours / theirs (measured above, in this one invocation)")
+        for ours, theirs in pairs:
+            print(f"  dpsac {ours:5s} / {theirs:8s} {sps[ours] / sps[theirs]:5.2f}x")
+
+
+def _population(ns: argparse.Namespace) -> None:
+    """DP-SAC populations of growing size in one process: aggregate speed, and memory per seed."""
+    print(f"\npopulation: DP-SAC, N seeds in one process, networks stacked ({ns.pop_steps} steps measured)")
+    rows = []
+    for n in ns.population:
+        r = _ours(ns, "dpsac", ns.threads, seeds=n, steps=ns.pop_steps)
+        if isinstance(r, str):
+            print(f"  {n:3d} seeds  {r}")
+            continue
+        rows.append((n, r))
+        print(
+            f"  {n:3d} seeds  {r['sps']:8.1f} steps/s per seed   {r['aggregate_sps']:9.1f} steps/s together"
+            f"   RSS {r['rss_mib']:6.0f} MiB",
+            flush=True,
+        )
+    if len(rows) >= 2:
+        # linear growth: every added seed adds the same, its own state, and nothing is shared per seed
+        print(f"  each seed's state (networks, optimisers, its buffer's contents): {rows[0][1]['state_mib']:.1f} MiB")
+        for (na, ra), (nb, rb) in itertools.pairwise(rows):
+            print(f"    {na} -> {nb} seeds: RSS +{(rb['rss_mib'] - ra['rss_mib']) / (nb - na):.1f} MiB per added seed")
+
+
+def _sweep(ns: argparse.Namespace) -> None:
+    """A 2-run local sweep on 2 cores against one run alone on one core with one thread."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    n = min(2, cores)
+    print(f"\nsweep: {n} DP-SAC runs as `dpsac sweep` (one per core, 1 thread each) against one run on 1 thread")
+    alone = _ours(ns, "dpsac", 1, steps=ns.pop_steps)
+    together = _run_worker(
+        ["sweep", "dpsac", ns.env, str(ns.warmup), str(ns.pop_steps), str(ns.skip), str(n)], 1, "cpu"
+    )
+    if isinstance(alone, str) or isinstance(together, str):
+        print(f"  {alone if isinstance(alone, str) else together}")
+        return
+    rates = ", ".join(f"{r:.1f}" for r in together["sps"])
+    print(f"  one run, 1 thread:   {alone['sps']:8.1f} steps/s")
+    print(f"  {n}-run sweep:         {together['aggregate_sps']:8.1f} steps/s together ({rates})")
+    print(f"  aggregate / ({n} x one-core rate): {together['aggregate_sps'] / (n * alone['sps']):.2f}")
 
 
 def add_arguments(ap: argparse.ArgumentParser) -> None:
@@ -263,10 +386,16 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         default=min(2, os.cpu_count() or 1),
         help="CPU threads of every library (default: 2, or the cores there are)",
     )
+    ap.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="where dpsac's JAX runs (default: cpu)")
     ap.add_argument("--warmup", type=int, default=1_000, help="random steps before learning (default: 1000)")
     ap.add_argument("--steps", type=int, default=3_000, help="steps measured after the warm-up (default: 3000)")
     ap.add_argument("--skip", type=int, default=500, help="first learning steps left out (default: 500)")
-    ap.add_argument("--only", choices=["memory", "update", "e2e"], default=None, help="one part of the benchmark only")
+    ap.add_argument(
+        "--only",
+        choices=["memory", "update", "e2e", "population", "sweep"],
+        default=None,
+        help="one part of the benchmark only (sweep: CPU only)",
+    )
     ap.add_argument(
         "--libs",
         nargs="+",
@@ -274,6 +403,20 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         choices=[*OURS, *THEIRS],
         metavar="NAME",
         help=f"what to train end to end (default: all of {', '.join([*OURS, *THEIRS])})",
+    )
+    ap.add_argument(
+        "--population",
+        type=int,
+        nargs="+",
+        default=[1, 2, 4],
+        metavar="N",
+        help="population sizes to train (default: 1 2 4)",
+    )
+    ap.add_argument(
+        "--pop-steps",
+        type=int,
+        default=1_500,
+        help="steps measured after the warm-up for populations and the sweep (default: 1500)",
     )
 
 
@@ -283,9 +426,11 @@ def main(argv: list[str] | None = None) -> int:
         _xla_threads(int(os.environ.get("DPSAC_BENCH_THREADS", "0")) or 1)
         kind, *rest = argv[1:]
         if kind == "ours":
-            result = _worker_ours(rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]))
+            result = _worker_ours(rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]), rest[6])
         elif kind == "theirs":
             result = _worker_theirs(rest[0], rest[1], rest[2], int(rest[3]), int(rest[4]), int(rest[5]), int(rest[6]))
+        elif kind == "sweep":
+            result = _worker_sweep(rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]))
         else:
             result = _worker_update(rest[0], rest[1], int(rest[2]))
         print(json.dumps(result))
@@ -294,8 +439,7 @@ def main(argv: list[str] | None = None) -> int:
         prog="dpsac bench", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
     add_arguments(ap)
-    ns = ap.parse_args(argv)
-    return run(ns.env, ns.threads, ns.warmup, ns.steps, ns.skip, ns.only, ns.libs)
+    return run(ap.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -432,7 +432,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         if ns.command == "bench":
             from dpsac import bench
 
-            return bench.run(ns.env, ns.threads, ns.warmup, ns.steps, ns.skip, ns.only, ns.libs)
+            return bench.run(ns)
         return cmd_eval(ns)
     except ConfigError as e:
         print(f"dpsac: error: {e}", file=sys.stderr)
