@@ -10,7 +10,8 @@ export JAX_PLATFORMS=cpu
 export DPSAC_CACHE_DIR="${DPSAC_CACHE_DIR:-$(mktemp -d -t dpsac-cache-XXXXXX)}"
 echo "== ruff"; .venv/bin/ruff check src tests benchmarks scripts
 echo "== mypy"; .venv/bin/mypy
-echo "== fast tests"; .venv/bin/python -m pytest -m "not slow" -q --durations=10
+# two workers, each file on one of them (module fixtures are built once): the suite is compile-bound
+echo "== fast tests"; .venv/bin/python -m pytest -m "not slow" -q --durations=10 -n 2 --dist loadfile
 if [ "${1:-}" != "--fast" ]; then
   echo "== slow learning checks"; .venv/bin/python -m pytest -m slow -q --durations=0
 fi

@@ -528,3 +528,35 @@ def test_greedy_select_uses_the_rule_at_mean_actions(rule: str) -> None:
     assert set(k.tolist()) == {0, 1}
     tanh_mean = np.asarray(jnp.tanh(mean))
     np.testing.assert_array_equal(np.asarray(agent.greedy(policy, obs)), tanh_mean[k, np.arange(B)])
+
+
+@pytest.mark.parametrize("algo", ["dpsac", "td3"])
+def test_the_fast_path_gives_the_plain_updates_losses(algo: str) -> None:
+    """The trainer's path (U updates as one lax.scan, stacked over seeds, donated buffers) against U plain
+    calls of the agent's update: the same losses, metric sums and parameters, to float rounding."""
+    from dpsac.train import _over_lanes, learn_fn, scan_learn
+
+    cfg = config(algo)
+    agent = make_agent(cfg, SPACES)
+    u = 3
+    batches = [make_batch(seed) for seed in range(u)]
+    state = agent.init(jax.random.PRNGKey(0))
+    plain = jax.jit(agent.update)
+    plain_metrics = []
+    s = state
+    for b in batches:
+        s, m = plain(s, b)
+        plain_metrics.append(m)
+    stacked = {k: jnp.stack([b[k] for b in batches])[None] for k in batches[0]}  # [seed, U, B, ...]
+    shapes = jax.eval_shape(agent.update, state, batches[0])[1]
+    acc = {k: (jnp.zeros((1, *v.shape)), jnp.zeros((1, *v.shape), jnp.int32)) for k, v in shapes.items()}
+    fast = jax.jit(_over_lanes(scan_learn(learn_fn(agent)), 1), donate_argnums=(0, 2))
+    fast_state, fast_acc = fast(jax.tree.map(lambda x: jnp.copy(x)[None], state), stacked, acc)
+    for k, (total, count) in fast_acc.items():
+        present = [np.asarray(m[k]) for m in plain_metrics if not np.any(np.isnan(np.asarray(m[k])))]
+        assert np.all(np.asarray(count[0]) == len(present)), k
+        np.testing.assert_allclose(np.asarray(total[0]), np.sum(present, axis=0), rtol=1e-5, atol=1e-6, err_msg=k)
+    for want, got in zip(leaves(s), leaves(jax.tree.map(lambda x: x[0], fast_state)), strict=True):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+    # not vacuous: the updates moved the parameters
+    assert not trees_equal(state, s)

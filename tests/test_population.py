@@ -167,3 +167,27 @@ def test_train_seeds_on_the_command_line(tmp_path: Path) -> None:
     assert all(len(e) == 1 for e in evals) and evals[0] != evals[1]
     clash = subprocess.run([*cmd, "--seed", "1", "--seeds", "3", "4"], capture_output=True, text=True, cwd=TESTS)
     assert clash.returncode == 2 and "conflict" in clash.stderr and len(clash.stderr.strip().splitlines()) == 1
+
+
+def test_several_updates_per_step_in_a_population(tmp_path: Path) -> None:
+    cfg = Config(
+        algo="td3",
+        env="toy_envs:ToyPoint-v0",
+        out=str(tmp_path),
+        total_steps=300,
+        exploration_steps=100,
+        batch_size=32,
+        hidden=(16, 16),
+        updates_per_step=3,
+        eval_every=300,
+        eval_episodes=1,
+        log_every=50,
+        checkpoint_every=300,
+    )
+    for d in train_population(cfg, [0, 1], progress=False):
+        rows = read_rows(d / "progress.csv")
+        # learning starts at step 100, three updates per step
+        assert [int(r["updates"]) for r in rows] == [0, 3, 3 * 50, 3 * 50, 3 * 50, 3 * 50]
+        assert all(np.isfinite(float(r["critic_loss"])) for r in rows[1:])
+        meta = json.loads((d / "checkpoint" / "meta.json").read_text())["meta"]
+        assert meta["step"] == 300

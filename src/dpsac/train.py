@@ -23,6 +23,7 @@ from dpsac.config import Config, ConfigError, resolve
 from dpsac.envs import EnvFactory, EnvSource, check_spaces, make_env
 
 if TYPE_CHECKING:
+    from dpsac.agents import Agent
     from dpsac.trackers import Trackers
 
 log = logging.getLogger("dpsac")
@@ -133,20 +134,12 @@ class Trainer:
         self.compile_s: float | None = None
         self.update_start = max(cfg.exploration_steps or 0, cfg.batch_size)
 
-        def learn(state: Any, batch: dict[str, Any], acc: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
-            # Sums and counts over the logging window. A sparse metric (TD3's policy loss, NaN on steps
-            # without an actor update) counts only where present; any other NaN stays NaN and stops the run.
-            state, metrics = agent.update(state, batch)
-            new = {}
-            for k, v in metrics.items():
-                present = ~jnp.isnan(v) if k in agent.sparse_metrics else jnp.ones_like(v, bool)
-                new[k] = (acc[k][0] + jnp.where(present, v, 0.0), acc[k][1] + present)
-            return state, new
-
         def explore(policy: Any, obs: Any, key: Any) -> tuple[Any, Any]:
             key, sub = jax.random.split(key)
             return agent.explore(policy, obs[None], sub)[0], key
 
+        # several updates per environment step run as one lax.scan over their minibatches: one call, not U
+        learn = learn_fn(agent) if cfg.updates_per_step == 1 else scan_learn(learn_fn(agent))
         self._learn = jax.jit(_over_lanes(learn, len(self.lanes)), donate_argnums=(0, 2))
         self._explore = jax.jit(_over_lanes(explore, len(self.lanes)))
         self._greedy = jax.jit(lambda policy, obs: agent.greedy(policy, obs[None])[0])
@@ -240,15 +233,13 @@ class Trainer:
                 self.step += 1
 
                 if self.step >= self.update_start:
-                    for _ in range(cfg.updates_per_step):
-                        samples = [lane.buffer.sample(cfg.batch_size) for lane in self.lanes]
-                        batch = {k: _stack([b[k] for b in samples]) for k in samples[0]}
-                        if self.compile_s is None:
-                            self.compile_s = self._first_update(batch)
-                            t0 = time.perf_counter()  # the compile is reported apart, not in the speed
-                        else:
-                            self.state, self.acc = self._learn(self.state, batch, self.acc)
-                        window_updates += 1
+                    batch = self._sample()
+                    if self.compile_s is None:
+                        self.compile_s = self._first_update(batch)
+                        t0 = time.perf_counter()  # the compile is reported apart, not in the speed
+                    else:
+                        self.state, self.acc = self._learn(self.state, batch, self.acc)
+                    window_updates += cfg.updates_per_step
                     policy = None
                 self.train_time += time.perf_counter() - t0
                 bar.update(1)
@@ -293,6 +284,15 @@ class Trainer:
                 lane.eval_log.close()
                 lane.progress_log.close()
                 lane.tb.close()
+
+    def _sample(self) -> dict[str, np.ndarray]:
+        """Each seed's minibatch, stacked [S, B, ...]; with U updates per step, U of them [S, U, B, ...]."""
+        u, b = self.cfg.updates_per_step, self.cfg.batch_size
+        per_lane = []
+        for lane in self.lanes:
+            draws = [lane.buffer.sample(b) for _ in range(u)]  # in the order U separate updates draw them
+            per_lane.append(draws[0] if u == 1 else {k: np.stack([d[k] for d in draws]) for k in draws[0]})
+        return {k: _stack([p[k] for p in per_lane]) for k in per_lane[0]}
 
     def _first_update(self, batch: dict[str, np.ndarray]) -> float:
         import jax
@@ -513,6 +513,41 @@ class Trainer:
 
         policy = self._lane_of(self.agent.policy_params(self.state), i)
         save_agent_policy(lane.run_dir, lane.cfg, self.spaces, policy, self.step)
+
+
+Learn = Callable[[Any, dict[str, Any], dict[str, Any]], tuple[Any, dict[str, Any]]]
+
+
+def learn_fn(agent: Agent) -> Learn:
+    """One update that also adds its metrics to the logging window's sums and counts: (state, batch, acc)."""
+    import jax.numpy as jnp
+
+    def learn(state: Any, batch: dict[str, Any], acc: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+        # A sparse metric (TD3's policy loss, NaN on steps without an actor update) counts only where
+        # present; any other NaN stays NaN and stops the run.
+        state, metrics = agent.update(state, batch)
+        new = {}
+        for k, v in metrics.items():
+            present = ~jnp.isnan(v) if k in agent.sparse_metrics else jnp.ones_like(v, bool)
+            new[k] = (acc[k][0] + jnp.where(present, v, 0.0), acc[k][1] + present)
+        return state, new
+
+    return learn
+
+
+def scan_learn(learn: Learn) -> Learn:
+    """``learn`` over U minibatches stacked on a leading axis, as one ``lax.scan``: the same as U calls."""
+    import jax
+
+    def many(state: Any, batches: dict[str, Any], acc: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
+        def body(carry: tuple[Any, Any], batch: dict[str, Any]) -> tuple[tuple[Any, Any], None]:
+            state, acc = carry
+            return learn(state, batch, acc), None
+
+        (state, acc), _ = jax.lax.scan(body, (state, acc), batches)
+        return state, acc
+
+    return many
 
 
 def _over_lanes(f: Callable[..., Any], n: int) -> Callable[..., Any]:
