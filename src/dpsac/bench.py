@@ -43,11 +43,11 @@ OURS = ("sac", "dpsac", "td3")
 THEIRS = ("sb3-sac", "sb3-td3", "sbx-sac", "sbx-td3")
 
 
-def _xla_threads(threads: int) -> None:
-    """Thread settings for a fresh process, before JAX or PyTorch start."""
+def _xla_threads(threads: int, device: str) -> None:
+    """Thread (and, for the CPU, platform) settings for a fresh process, before JAX or PyTorch start."""
     from dpsac.device import configure_threads
 
-    configure_threads(threads, "cpu")
+    configure_threads(threads, cast(Device, device))
 
 
 # --- workers: each runs in its own process and prints one JSON line
@@ -83,6 +83,8 @@ def _worker_ours(
         status = json.loads((run_dir / "status.json").read_text())
         # a seed's whole state (networks, optimisers, temperature, keys, its buffer's contents), as checkpointed
         state_mib = (run_dir / "checkpoint" / "state.safetensors").stat().st_size / 2**20
+    if len(rows) < 2:
+        raise ValueError(f"{steps} steps leave fewer than 2 progress rows after the skip: measure more steps")
     # wall_time is training time: acting, stepping, storing, updating, logging; not the compile or evaluation
     first, last = rows[0], rows[-1]
     sps = (int(last["step"]) - int(first["step"])) / (float(last["wall_time"]) - float(first["wall_time"]))
@@ -236,7 +238,7 @@ def _matmul_peak() -> float:
 
 def _run_worker(args: list[str], threads: int, device: str = "cpu", timeout: float = 3_600) -> dict[str, Any] | str:
     """One benchmark in a fresh process (thread settings take effect only before JAX/PyTorch start)."""
-    env = {**os.environ, "DPSAC_BENCH_THREADS": str(threads)}
+    env = {**os.environ, "DPSAC_BENCH_THREADS": str(threads), "DPSAC_BENCH_DEVICE": device}
     if device == "cpu":
         env["JAX_PLATFORMS"] = "cpu"
     proc = subprocess.run(
@@ -263,7 +265,8 @@ def run(ns: argparse.Namespace) -> int:
     env_id, threads, device, only = ns.env, ns.threads, ns.device, ns.only
     print(
         f"dpsac bench: {env_id}, {threads} thread(s), device {device}, MLP {HIDDEN}, batch {BATCH}, 1 update/step; "
-        f"{ns.steps} steps after {ns.warmup} warm-up steps, the first {ns.skip} learning steps left out"
+        f"{ns.steps} steps ({ns.pop_steps} for populations and the sweep) measured after {ns.warmup} warm-up steps, "
+        f"the first {ns.skip} learning steps left out"
     )
     if only in (None, "memory"):
         from dpsac.buffer import ReplayBuffer
@@ -423,7 +426,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--worker":
-        _xla_threads(int(os.environ.get("DPSAC_BENCH_THREADS", "0")) or 1)
+        _xla_threads(int(os.environ.get("DPSAC_BENCH_THREADS", "0")) or 1, os.environ.get("DPSAC_BENCH_DEVICE", "cpu"))
         kind, *rest = argv[1:]
         if kind == "ours":
             result = _worker_ours(rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]), rest[6])

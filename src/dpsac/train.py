@@ -140,7 +140,15 @@ class Trainer:
 
         # several updates per environment step run as one lax.scan over their minibatches: one call, not U
         learn = learn_fn(agent) if cfg.updates_per_step == 1 else scan_learn(learn_fn(agent))
-        self._learn = jax.jit(_over_lanes(learn, len(self.lanes)), donate_argnums=(0, 2))
+
+        def learn_act(state: Any, batch: Any, acc: Any, obs: Any, key: Any) -> tuple[Any, Any, Any, Any]:
+            # the update, then the next action from the updated policy (the order of Algorithm 1), in one call:
+            # one dispatch and one transfer per environment step
+            state, acc = learn(state, batch, acc)
+            act, key = explore(agent.policy_params(state), obs, key)
+            return state, acc, act, key
+
+        self._learn_act = jax.jit(_over_lanes(learn_act, len(self.lanes)), donate_argnums=(0, 2))
         self._explore = jax.jit(_over_lanes(explore, len(self.lanes)))
         self._greedy = jax.jit(lambda policy, obs: agent.greedy(policy, obs[None])[0])
         self._lane_of = jax.jit(lambda tree, i: jax.tree.map(lambda x: x[i], tree))
@@ -196,6 +204,8 @@ class Trainer:
     # --- the loop
 
     def run(self) -> None:
+        import jax
+
         cfg = self.cfg
         for lane in self.lanes:
             self._status(lane, "running")
@@ -203,7 +213,7 @@ class Trainer:
         for lane in self.lanes:
             lane.reset()
         window_time, window_step, window_updates = self.train_time, self.step, 0
-        policy = None  # the policy parameters, fetched once per update rather than per action
+        next_act = None  # the next action, computed with the update that preceded it
         try:
             live = self._live()
             while self.step < cfg.total_steps and live:
@@ -216,11 +226,10 @@ class Trainer:
                         ]
                     )
                 else:
-                    if policy is None:
-                        policy = self.agent.policy_params(self.state)
-                    obs = _stack([lane.obs for lane in self.lanes])
-                    act_j, self.act_key = self._explore(policy, obs, self.act_key)
-                    acts = np.asarray(act_j)
+                    if next_act is None:  # no update before this step (learning has not started)
+                        obs = _stack([lane.obs for lane in self.lanes])
+                        next_act, self.act_key = self._explore(self.agent.policy_params(self.state), obs, self.act_key)
+                    acts, next_act = np.asarray(next_act), None
                     # NaN parameters show here first: never step the task with them (a diverged seed's are NaN)
                     if not np.all(np.isfinite(acts[[i for i, _ in live]])):
                         means = self._metric_means()
@@ -233,14 +242,17 @@ class Trainer:
                 self.step += 1
 
                 if self.step >= self.update_start:
-                    batch = self._sample()
+                    args = (self.state, self._sample(), self.acc, _stack([lane.obs for lane in self.lanes]))
                     if self.compile_s is None:
-                        self.compile_s = self._first_update(batch)
-                        t0 = time.perf_counter()  # the compile is reported apart, not in the speed
+                        t = time.perf_counter()
+                        self.state, self.acc, next_act, self.act_key = self._learn_act(*args, self.act_key)
+                        jax.block_until_ready(self.state)
+                        self.compile_s = time.perf_counter() - t
+                        log.info("compiled the update in %.1f s (reported apart from the speed)", self.compile_s)
+                        t0 = time.perf_counter()
                     else:
-                        self.state, self.acc = self._learn(self.state, batch, self.acc)
+                        self.state, self.acc, next_act, self.act_key = self._learn_act(*args, self.act_key)
                     window_updates += cfg.updates_per_step
-                    policy = None
                 self.train_time += time.perf_counter() - t0
                 bar.update(1)
 
@@ -293,16 +305,6 @@ class Trainer:
             draws = [lane.buffer.sample(b) for _ in range(u)]  # in the order U separate updates draw them
             per_lane.append(draws[0] if u == 1 else {k: np.stack([d[k] for d in draws]) for k in draws[0]})
         return {k: _stack([p[k] for p in per_lane]) for k in per_lane[0]}
-
-    def _first_update(self, batch: dict[str, np.ndarray]) -> float:
-        import jax
-
-        t = time.perf_counter()
-        self.state, self.acc = self._learn(self.state, batch, self.acc)
-        jax.block_until_ready(self.state)
-        compile_s = time.perf_counter() - t
-        log.info("compiled the update in %.1f s (reported apart from the training speed)", compile_s)
-        return compile_s
 
     def _postfix(self, sps: float | None) -> str:
         parts = [] if sps is None else [f"{sps:.0f} steps/s"]
