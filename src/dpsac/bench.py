@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import importlib
-import itertools
 import json
 import os
 import subprocess
@@ -78,7 +77,14 @@ def _worker_ours(
             device=cast(Device, device),
             out=out,
         )
-        run_dir = train_population(cfg, list(range(seeds)), progress=False)[0]
+        live: list[int] = []
+
+        def measure(row: dict[str, Any]) -> None:  # at the last evaluation, while the trainer holds its state
+            import jax
+
+            live.append(sum(a.nbytes for a in jax.live_arrays()))
+
+        run_dir = train_population(cfg, list(range(seeds)), progress=False, callbacks=[measure])[0]
         rows = [r for r in read_csv(run_dir / "progress.csv") if int(r["step"]) >= warmup + skip]
         status = json.loads((run_dir / "status.json").read_text())
         # a seed's whole state (networks, optimisers, temperature, keys, its buffer's contents), as checkpointed
@@ -94,7 +100,18 @@ def _worker_ours(
         "compile_s": status["compile_s"],
         "rss_mib": _rss_mib(),
         "state_mib": state_mib,
+        # the networks, optimisers and targets of all seeds (called once per seed: the last call holds all)
+        "jax_mib": live[-1] / 2**20,
+        "buffer_mib_per_1m": 1_000_000 * _transition_bytes(env_id) / 2**20,
     }
+
+
+def _transition_bytes(env_id: str) -> int:
+    from dpsac.envs import make_env
+
+    env, sp = make_env(env_id)
+    env.close()
+    return 4 * (2 * sp.obs_dim + sp.act_dim + 2)  # float32 obs, next_obs, act, reward, terminated
 
 
 def _rss_mib() -> float:
@@ -236,9 +253,16 @@ def _matmul_peak() -> float:
     return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
 
 
-def _run_worker(args: list[str], threads: int, device: str = "cpu", timeout: float = 3_600) -> dict[str, Any] | str:
-    """One benchmark in a fresh process (thread settings take effect only before JAX/PyTorch start)."""
+def _run_worker(
+    args: list[str], threads: int, device: str = "cpu", core: int | None = None, timeout: float = 3_600
+) -> dict[str, Any] | str:
+    """One benchmark in a fresh process (thread settings take effect only before JAX/PyTorch start).
+
+    ``core``: confine the process to that one core, as a sweep confines each of its runs.
+    """
     env = {**os.environ, "DPSAC_BENCH_THREADS": str(threads), "DPSAC_BENCH_DEVICE": device}
+    if core is not None:
+        env["DPSAC_BENCH_CORE"] = str(core)
     if device == "cpu":
         env["JAX_PLATFORMS"] = "cpu"
     proc = subprocess.run(
@@ -299,7 +323,12 @@ def run(ns: argparse.Namespace) -> int:
 
 
 def _ours(
-    ns: argparse.Namespace, algo: str, threads: int, seeds: int = 1, steps: int | None = None
+    ns: argparse.Namespace,
+    algo: str,
+    threads: int,
+    seeds: int = 1,
+    steps: int | None = None,
+    core: int | None = None,
 ) -> dict[str, Any] | str:
     args = [
         algo,
@@ -310,7 +339,7 @@ def _ours(
         str(seeds),
         ns.device,
     ]
-    return _run_worker(["ours", *args], threads, ns.device)
+    return _run_worker(["ours", *args], threads, ns.device, core)
 
 
 def _end_to_end(ns: argparse.Namespace) -> None:
@@ -353,22 +382,25 @@ def _population(ns: argparse.Namespace) -> None:
         rows.append((n, r))
         print(
             f"  {n:3d} seeds  {r['sps']:8.1f} steps/s per seed   {r['aggregate_sps']:9.1f} steps/s together"
-            f"   RSS {r['rss_mib']:6.0f} MiB",
+            f"   JAX arrays {r['jax_mib']:6.1f} MiB ({r['jax_mib'] / n:.2f} per seed)"
+            f"   process RSS {r['rss_mib']:5.0f} MiB",
             flush=True,
         )
-    if len(rows) >= 2:
-        # linear growth: every added seed adds the same, its own state, and nothing is shared per seed
-        print(f"  each seed's state (networks, optimisers, its buffer's contents): {rows[0][1]['state_mib']:.1f} MiB")
-        for (na, ra), (nb, rb) in itertools.pairwise(rows):
-            print(f"    {na} -> {nb} seeds: RSS +{(rb['rss_mib'] - ra['rss_mib']) / (nb - na):.1f} MiB per added seed")
+    if rows:
+        # what grows with the seeds: each seed's networks, optimisers and targets (the JAX arrays above) and
+        # its replay buffer; the process's RSS is mostly JAX's runtime and compiled code, shared by all
+        print(
+            f"  memory per seed: {rows[0][1]['jax_mib'] / rows[0][0]:.1f} MiB of JAX arrays, plus its replay buffer "
+            f"({rows[0][1]['buffer_mib_per_1m']:.0f} MiB per 1M transitions of {ns.env}, allocated as it fills)"
+        )
 
 
 def _sweep(ns: argparse.Namespace) -> None:
     """A 2-run local sweep on 2 cores against one run alone on one core with one thread."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     n = min(2, cores)
-    print(f"\nsweep: {n} DP-SAC runs as `dpsac sweep` (one per core, 1 thread each) against one run on 1 thread")
-    alone = _ours(ns, "dpsac", 1, steps=ns.pop_steps)
+    print(f"\nsweep: {n} DP-SAC runs as `dpsac sweep` (one per core, 1 thread each) against one run on 1 core")
+    alone = _ours(ns, "dpsac", 1, steps=ns.pop_steps, core=0)  # on one core, as each sweep run is
     together = _run_worker(
         ["sweep", "dpsac", ns.env, str(ns.warmup), str(ns.pop_steps), str(ns.skip), str(n)], 1, "cpu"
     )
@@ -376,7 +408,7 @@ def _sweep(ns: argparse.Namespace) -> None:
         print(f"  {alone if isinstance(alone, str) else together}")
         return
     rates = ", ".join(f"{r:.1f}" for r in together["sps"])
-    print(f"  one run, 1 thread:   {alone['sps']:8.1f} steps/s")
+    print(f"  one run, 1 core:     {alone['sps']:8.1f} steps/s")
     print(f"  {n}-run sweep:         {together['aggregate_sps']:8.1f} steps/s together ({rates})")
     print(f"  aggregate / ({n} x one-core rate): {together['aggregate_sps'] / (n * alone['sps']):.2f}")
 
@@ -426,6 +458,8 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv and argv[0] == "--worker":
+        if "DPSAC_BENCH_CORE" in os.environ and hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, {int(os.environ["DPSAC_BENCH_CORE"])})
         _xla_threads(int(os.environ.get("DPSAC_BENCH_THREADS", "0")) or 1, os.environ.get("DPSAC_BENCH_DEVICE", "cpu"))
         kind, *rest = argv[1:]
         if kind == "ours":
