@@ -233,19 +233,18 @@ def _worker_update(algo: str, env_id: str, iters: int) -> dict[str, Any]:
         state, _m = compiled(state, batch)
     jax.block_until_ready(state)
     ms = (time.perf_counter() - t) / iters * 1e3
-    return {"ms": ms, "flops": flops, "peak_gflops": _matmul_peak()}
+    # the update's own layers are [256, 256] matmuls: XLA's rate there is the floor these shapes can reach
+    return {"ms": ms, "flops": flops, "peak_gflops": _matmul_peak(), "layer_gflops": _matmul_peak(HIDDEN[0], 1_000)}
 
 
-def _matmul_peak() -> float:
-    """float32 GFLOP/s of a large jitted matmul: this machine's practical peak at these thread settings."""
+def _matmul_peak(n: int = 1024, reps: int = 30) -> float:
+    """float32 GFLOP/s of a jitted [n, n] @ [n, n] matmul at these thread settings (1024: the practical peak)."""
     import jax
     import jax.numpy as jnp
 
-    n = 1024
     a = jnp.ones((n, n), jnp.float32)
     f = jax.jit(lambda x: x @ x)
     jax.block_until_ready(f(a))
-    reps = 30
     t = time.perf_counter()
     for _ in range(reps):
         out = f(a)
@@ -302,7 +301,10 @@ def run(ns: argparse.Namespace) -> int:
             f"float32: {ant.nbytes / 2**30:.2f} GiB"
         )
     if only in (None, "update"):
-        print("\nupdate only (ms per update; floor = XLA's FLOP count / measured matmul peak)")
+        print(
+            "\nupdate only (ms per update; floor = XLA's FLOP count / the measured peak of a 1024x1024 matmul; "
+            f"'at layer rate': the same FLOPs at the measured rate of one {HIDDEN[0]}x{HIDDEN[0]} layer's matmul)"
+        )
         for algo in ("sac", "dpsac", "td3"):
             r = _run_worker(["update", algo, env_id, "300"], threads, device)
             if isinstance(r, str):
@@ -312,6 +314,7 @@ def run(ns: argparse.Namespace) -> int:
             print(
                 f"  {algo:6s} {r['ms']:7.2f} ms   {r['flops'] / 1e9:.3f} GFLOP   peak {r['peak_gflops']:.0f} GFLOP/s"
                 f"   floor {floor:.2f} ms   {r['ms'] / floor:.2f}x the floor"
+                f"   at layer rate ({r['layer_gflops']:.0f} GFLOP/s) {r['flops'] / r['layer_gflops'] / 1e6:.2f} ms"
             )
     if only in (None, "e2e"):
         _end_to_end(ns)
