@@ -103,6 +103,7 @@ MATRIX: list[tuple[list[str], str]] = [
     (["sweep", *TINY_SWEEP, "--set", "batch_size=many"], "batch_size='many' is invalid: must be an integer"),
     (["sweep", *TINY_SWEEP, "--set", "seed=3"], "seed is set by the sweep's --seeds"),
     (["sweep", *TINY_SWEEP, "--workers", "0"], "workers=0 is invalid: must be a positive integer"),
+    (["sweep", *TINY_SWEEP, "--population", "0"], "population=0 is invalid: must be a positive integer"),
     (["sweep", "--algos", "sac", "--envs", "Hopper-v5", "--seeds", "-1"], "seed=-1 is invalid"),
     (["sweep", "--algos", "ppo", "--envs", "Hopper-v5", "--seeds", "0"], "invalid choice: 'ppo'"),
     (["sweep", "--status", "{missing}"], "is not a directory"),

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import json
 import os
 import re
@@ -139,6 +140,7 @@ def test_paper_preset_is_the_papers_grid_with_table1_settings(tmp_path: Path) ->
         (["--address", "auto"], "--address and --gpus-per-run are for --backend ray"),
         (["--variants", "a=tau=0.1", "a=tau=0.2"], "variants repeats a"),
         (["--cpus-per-run", "0"], "cpus_per_run=0 is invalid"),
+        (["--population", "0"], "population=0 is invalid: must be a positive integer"),
     ],
 )
 def test_sweep_bad_input_is_one_line_and_writes_nothing(
@@ -210,11 +212,181 @@ def test_status_lists_done_running_interrupted_failed_pending(
     ]
 
 
+# --- populations: the seeds of one configuration in one worker
+
+
+def test_populations_group_seeds_of_one_configuration_only(tmp_path: Path) -> None:
+    p = sweep.plan(
+        out=tmp_path,
+        algos=["sac"],
+        envs=["Hopper-v5"],
+        seeds=[0, 1, 2],
+        variants=[sweep.parse_variant("a"), sweep.parse_variant("b=tau=0.01")],
+        population=2,
+    )
+    units = [[sweep.run_name(c) for c in unit] for unit in sweep.populations(p.configs, p.population)]
+    assert units == [
+        ["Hopper-v5/a/seed_0", "Hopper-v5/a/seed_1"],
+        ["Hopper-v5/b/seed_0", "Hopper-v5/b/seed_1"],
+        ["Hopper-v5/a/seed_2"],
+        ["Hopper-v5/b/seed_2"],
+    ]
+    assert sweep.populations(p.configs, 1) == [[c] for c in p.configs]  # the default: each run alone
+    for bad in (0, -2, True, 1.5):
+        with pytest.raises(ConfigError, match=f"^population={bad!r} is invalid: must be a positive integer$"):
+            sweep.plan(out=tmp_path, algos=["sac"], envs=["Hopper-v5"], seeds=[0], population=bad)  # type: ignore[arg-type]
+
+
+def _fake_checkpoints(run_dir: Path, *steps: int) -> None:
+    for name, step in zip(("checkpoint", "checkpoint.prev"), steps, strict=False):
+        (run_dir / name).mkdir(parents=True)
+        (run_dir / name / "meta.json").write_text(json.dumps({"meta": {"step": step}}))
+
+
+def _population_cfgs(out: Path, seeds: list[int], **overrides: Any) -> list[Config]:
+    return [Config(algo="sac", env="Hopper-v5", seed=s, out=str(out), total_steps=900, **overrides) for s in seeds]
+
+
+def test_a_population_worker_skips_busy_and_done_members_and_splits_resumable_from_fresh(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    train_module = importlib.import_module("dpsac.train")  # dpsac.train is also the function
+
+    cfgs = _population_cfgs(tmp_path, [0, 1, 2, 3, 4, 5])
+    dirs = [dpsac_runs.run_dir_for(tmp_path, c) for c in cfgs]
+    _fake_checkpoints(dirs[0], 600, 300)
+    _fake_checkpoints(dirs[1], 300)  # shares step 300 with seed 0: they resume together
+    _fake_checkpoints(dirs[3], 1200, 900)  # shares no step with them: resumes alone
+    _write_status(dirs[2], "running", 100, 900, None)  # killed before its first checkpoint: restarts
+    _write_status(dirs[4], "done", 900, 900, 1.0)
+    calls: list[tuple[list[int], bool, bool]] = []
+
+    def fake_train_population(cfg: Config, seeds: list[int], *, resume: bool, overwrite: bool, **kw: Any) -> None:
+        calls.append((list(seeds), resume, overwrite))
+        for s in seeds:
+            status = {"state": "done", "step": 900, "total_steps": 900, "last_eval": float(s)}
+            (tmp_path / "Hopper-v5" / "sac" / f"seed_{s}" / "status.json").write_text(json.dumps(status))
+
+    monkeypatch.setattr(train_module, "train_population", fake_train_population)
+    records = tmp_path / sweep.SWEEP_DIR
+    log = records / "logs" / "Hopper-v5__sac__seed_0.log"
+    with sweep._run_lock(records, "Hopper-v5/sac/seed_5") as held:  # another process trains seed 5
+        assert held
+        outcomes = sweep._train_population_locked(cfgs, records, "s1", None, log)
+    assert calls == [([0, 1], True, False), ([3], True, False), ([2], False, True)]
+    assert [o.result for o in outcomes] == ["done", "done", "done", "done", "skipped", "busy"]
+    assert [o.mode for o in outcomes[:4]] == ["resume", "resume", "restart", "resume"]
+    starts = {e["run"]: e for e in sweep.read_events(tmp_path) if e["event"] == "start"}
+    assert {k: v["population"] for k, v in starts.items()} == {
+        "Hopper-v5/sac/seed_0": [0, 1],
+        "Hopper-v5/sac/seed_1": [0, 1],
+        "Hopper-v5/sac/seed_2": [2],
+        "Hopper-v5/sac/seed_3": [3],
+    }
+    assert {v["log"] for v in starts.values()} == {"logs/Hopper-v5__sac__seed_0.log"}
+    # a member's own log says where its output went
+    assert str(log) in (records / "logs" / "Hopper-v5__sac__seed_1.log").read_text()
+
+
+def test_a_population_records_its_failure_and_divergence_for_each_member(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    train_module = importlib.import_module("dpsac.train")  # dpsac.train is also the function
+
+    records = tmp_path / sweep.SWEEP_DIR
+    log = records / "logs" / "Hopper-v5__sac__seed_0.log"
+    # tau=5 passes the sweep's type check, not train_population's: every member fails, each with its error file
+    outcomes = sweep._train_population_locked(_population_cfgs(tmp_path, [0, 1], tau=5.0), records, "s1", None, log)
+    assert [(o.result, o.error) for o in outcomes] == [
+        ("failed", "ConfigError: tau=5.0 is invalid: must be in (0, 1]")
+    ] * 2
+    for s in (0, 1):
+        error = (tmp_path / "Hopper-v5" / "sac" / f"seed_{s}" / "error.txt").read_text()
+        assert error.startswith("ConfigError: tau=5.0") and "population of seeds [0, 1]" in error and str(log) in error
+
+    # a DivergenceError: the members that diverged failed (each with its own reason), the other finished
+    def diverging(cfg: Config, seeds: list[int], **kw: Any) -> None:
+        d2, d3, d4 = (tmp_path / "Hopper-v5" / "sac" / f"seed_{s}" for s in seeds)
+        _write_status(d2, "diverged", 400, 900, None)
+        _write_status(d3, "done", 900, 900, 2.0)
+        _write_status(d4, "diverged", 500, 900, None)
+        raise train_module.DivergenceError(
+            "; ".join(
+                f"run diverged at step {step}: q became non-finite; diagnostics in {d / 'divergence.json'}, last "
+                "good checkpoint kept"
+                for step, d in ((400, d2), (500, d4))
+            )
+        )
+
+    monkeypatch.setattr(train_module, "train_population", diverging)
+    outcomes = sweep._train_population_locked(_population_cfgs(tmp_path, [2, 3, 4]), records, "s2", None, log)
+    assert [o.result for o in outcomes] == ["failed", "done", "failed"]
+    error = outcomes[2].error or ""
+    assert error.startswith("DivergenceError: run diverged at step 500: q became non-finite; diagnostics in ")
+    assert error.endswith("seed_4/divergence.json, last good checkpoint kept"), error
+    ends = [
+        (e["run"][-6:], e["event"]) for e in sweep.read_events(tmp_path) if e["sweep"] == "s2" and e["event"] != "start"
+    ]
+    assert ends == [("seed_2", "failed"), ("seed_3", "done"), ("seed_4", "failed")]
+    assert (tmp_path / "Hopper-v5" / "sac" / "seed_2" / "error.txt").exists()
+    assert not (tmp_path / "Hopper-v5" / "sac" / "seed_3" / "error.txt").exists()
+
+    # a worker that died: each member it had not finished is recorded as crashed
+    sweep.log_event(records, "done", sweep="s3", run="Hopper-v5/sac/seed_5", step=900)
+    _write_status(tmp_path / "Hopper-v5" / "sac" / "seed_5", "done", 900, 900, 1.0)
+    crashed = sweep._record_population_crash(_population_cfgs(tmp_path, [5, 6]), "s3", "signal SIGKILL")
+    assert [o.result for o in crashed] == ["done", "failed"]
+    error = (tmp_path / "Hopper-v5" / "sac" / "seed_6" / "error.txt").read_text()
+    assert error.startswith("WorkerDied: signal SIGKILL") and "logs/Hopper-v5__sac__seed_5.log" in error
+
+
 # --- real sweeps, slow
 
 
 def _events(out: Path) -> list[dict[str, Any]]:
     return sweep.read_events(out)
+
+
+@pytest.mark.slow  # ~15 s on 2 cores, nearly all the population's start (its vmapped init and update compile)
+def test_a_population_of_two_seeds_trains_in_one_worker_and_reruns_skip_it(tmp_path: Path) -> None:
+    overrides = sweep.parse_overrides([*TINY, "total_steps=300"])
+    p = sweep.plan(out=tmp_path, algos=["sac"], envs=["Hopper-v5"], seeds=[0, 1], overrides=overrides, population=2)
+    said: list[str] = []
+    result = sweep.run(p, workers=1, report=said.append)
+    assert result.count("done") == 2 and result.exit_code == 0, result.summary()
+    for seed in (0, 1):
+        run_dir = tmp_path / "Hopper-v5" / "sac" / f"seed_{seed}"
+        status = json.loads((run_dir / "status.json").read_text())
+        assert (status["state"], status["step"], status["population"]) == ("done", 300, [0, 1])
+        assert eval_steps(run_dir) == [300] and (run_dir / "policy.json").exists()
+    starts = [e for e in _events(tmp_path) if e["event"] == "start"]
+    assert [e["run"] for e in starts] == ["Hopper-v5/sac/seed_0", "Hopper-v5/sac/seed_1"]
+    assert len({e["pid"] for e in starts}) == 1 and all(e["population"] == [0, 1] for e in starts)
+    assert any("as one population" in line for line in said)
+    again = sweep.run(p, workers=1, report=said.append)
+    assert again.count("skipped") == 2 and again.count("done") == 0
+
+
+@pytest.mark.slow
+def test_a_population_resumes_its_members_with_checkpoints_apart_from_the_fresh_ones(tmp_path: Path) -> None:
+    out = tmp_path / "runs"
+    first = subprocess.run(sweep_cmd(out, "--algos", "sac", "--seeds", "0", total_steps=300), capture_output=True)
+    assert first.returncode == 0, first.stdout + first.stderr
+    cmd = sweep_cmd(out, "--algos", "sac", "--seeds", "0", "1", "2", "--population", "3", total_steps=600)
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert result.returncode == 0 and "3 trained to the end now" in result.stdout, result.stdout + result.stderr
+    starts = [e for e in _events(out) if e["event"] == "start" and e.get("population")]
+    assert [(e["run"][-6:], e["mode"], e["population"]) for e in starts] == [
+        ("seed_0", "resume", [0]),
+        ("seed_1", "fresh", [1, 2]),
+        ("seed_2", "fresh", [1, 2]),
+    ]
+    assert len({e["pid"] for e in starts}) == 1  # one worker, two populations one after the other
+    for seed, population in ((0, None), (1, [1, 2]), (2, [1, 2])):
+        run_dir = out / "Hopper-v5" / "sac" / f"seed_{seed}"
+        status = json.loads((run_dir / "status.json").read_text())
+        assert (status["state"], status["step"], status["population"]) == ("done", 600, population)
+        assert eval_steps(run_dir) == [300, 600]
 
 
 @pytest.mark.slow
@@ -316,6 +488,24 @@ def test_ray_backend_on_a_local_ray_on_loopback(tmp_path: Path) -> None:
     assert all(e["pid"] != os.getpid() for e in starts)
     for seed in (0, 1):
         assert eval_steps(out / "Hopper-v5" / "sac" / f"seed_{seed}") == [300]
+
+
+@pytest.mark.slow
+def test_ray_backend_trains_a_population_in_one_task(tmp_path: Path) -> None:
+    pytest.importorskip("ray", reason="Ray is not installed here (pip install 'dpsac[ray]')")
+    out = tmp_path / "runs"
+    cmd = sweep_cmd(
+        out, "--algos", "sac", "--seeds", "0", "1", "--backend", "ray", "--population", "2", total_steps=300
+    )
+    result = subprocess.run(cmd, capture_output=True, text=True, timeout=400)
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "ray: 2 runs in 1 tasks (populations) submitted" in result.stderr
+    assert "2 trained to the end now" in result.stdout
+    starts = [e for e in _events(out) if e["event"] == "start"]
+    assert len({e["pid"] for e in starts}) == 1 and all(e["population"] == [0, 1] for e in starts)
+    for seed in (0, 1):
+        status = json.loads((out / "Hopper-v5" / "sac" / f"seed_{seed}" / "status.json").read_text())
+        assert (status["state"], status["population"]) == ("done", [0, 1])
 
 
 def test_ray_cluster_out_of_reach_is_one_line_and_writes_nothing(

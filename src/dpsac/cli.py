@@ -161,8 +161,9 @@ def _add_sweep_parser(sub: Any) -> None:
     sw = sub.add_parser(
         "sweep",
         help="train the grid algorithms x tasks x seeds (x variants); rerun the same command to resume it",
-        description="Train every run of the grid, each in a process of its own. Rerun the same command to go on: "
-        "runs that are done are skipped, unfinished ones resume from their checkpoints.",
+        description="Train every run of the grid, each in a process of its own (or, with --population N, N seeds "
+        "of a configuration together in one). Rerun the same command to go on: runs that are done are skipped, "
+        "unfinished ones resume from their checkpoints.",
     )
     grid = sw.add_argument_group("the grid")
     grid.add_argument("--algos", nargs="+", choices=ALGOS, metavar="ALGO", help="algorithms, of: dpsac sac td3")
@@ -199,7 +200,11 @@ def _add_sweep_parser(sub: Any) -> None:
         default="local",
         help="local: worker processes on this machine (default); ray: one Ray task per run (pip install 'dpsac[ray]')",
     )
-    where.add_argument("--workers", type=int, help="local: runs at once (default: usable cores / --cpus-per-run)")
+    where.add_argument(
+        "--workers",
+        type=int,
+        help="local: runs (or populations) at once (default: usable cores / --cpus-per-run)",
+    )
     where.add_argument(
         "--cpus-per-run",
         type=int,
@@ -207,6 +212,17 @@ def _add_sweep_parser(sub: Any) -> None:
         help="cores and XLA threads of each run; local workers are pinned to their cores (default: 1)",
     )
     where.add_argument("--gpus-per-run", type=float, default=0.0, help="ray: GPUs per run, fractions too (default: 0)")
+    where.add_argument(
+        "--population",
+        type=int,
+        default=1,
+        metavar="N",
+        help="train the seeds of each configuration (same task, algo/label and overrides) N at a time as one "
+        "population in one worker process or Ray task, their networks stacked as in `dpsac train --seeds`; each "
+        "seed still writes its own run directory, and --cpus-per-run and --gpus-per-run are per population. On "
+        "CPU one run per core (1, the default) is usually fastest; on a GPU a population batches the seeds' "
+        "updates into one call, so a few processes keep it busy",
+    )
     where.add_argument(
         "--address",
         help="ray: the cluster to join, e.g. auto or HOST:6379 (default: start a private Ray on 127.0.0.1)",
@@ -387,6 +403,7 @@ def cmd_sweep(ns: argparse.Namespace) -> int:
         overrides=sweep.parse_overrides(ns.overrides),
         variants=[sweep.parse_variant(v) for v in ns.variants],
         cpus_per_run=ns.cpus_per_run,
+        population=ns.population,
     )
     where = dict(backend=ns.backend, workers=ns.workers, address=ns.address, gpus_per_run=ns.gpus_per_run)
     sweep.check_backend(**where)

@@ -1,7 +1,10 @@
 """The paper's experiment grid, algorithms x tasks x seeds (x variants), on local worker processes or on Ray.
 
 Every run of the grid is one ``dpsac.train`` call in a process of its own: XLA reads its threading flags once,
-when JAX is first imported, so a run pinned to one core must start in a fresh process. A sweep is
+when JAX is first imported, so a run pinned to one core must start in a fresh process. With ``population=N``
+the seeds of each configuration are trained N at a time in one process instead, as one
+``dpsac.train.train_population`` call (their networks stacked): on a GPU that batches their updates, on a
+CPU one run per core is usually faster. A sweep is
 restartable: run it again with the same arguments and it skips the runs whose status.json says done, resumes
 the others from their checkpoints and starts those never started. One failing run is recorded (error.txt in
 its run directory) and the others go on. The sweep keeps its own records beside the runs it trains:
@@ -10,7 +13,8 @@ its run directory) and the others go on. The sweep keeps its own records beside 
   manifest.json       every run a sweep into <out> has planned, so that --status lists those not yet started
   events.jsonl        one JSON line per event: a sweep's start and end, each run skipped, started (fresh,
                       restart or resume), done, failed or interrupted
-  logs/<run>.log      each run's own output (its log lines, warnings), appended attempt after attempt
+  logs/<run>.log      each run's own output (its log lines, warnings), appended attempt after attempt; a
+                      population's output goes to its first member's log (its start events name the log)
   locks/<run>.lock    held (flock) by the process training the run: it tells a running run from a stopped one,
                       and keeps two sweeps from training the same run
 """
@@ -182,6 +186,7 @@ class Plan:
     out: Path
     configs: tuple[Config, ...]
     cpus_per_run: int = 1
+    population: int = 1  # seeds of one configuration trained together in one process
 
     @property
     def records(self) -> Path:
@@ -204,13 +209,15 @@ def plan(
     overrides: Mapping[str, Any] | None = None,
     variants: Sequence[Variant] = (),
     cpus_per_run: int = 1,
+    population: int = 1,
 ) -> Plan:
     """The grid as configurations; ConfigError (before anything is written) for bad input.
 
     A preset gives the axes not given. With variants each (algo, variant) pair is one label: the variant's
     name when there is one algo, else ``<algo>-<name>``. Every run's configuration without its variant's
     overrides is validated here; a variant's own values are checked when its runs start, so that one bad arm of
-    an ablation fails its runs (recorded) and not the sweep.
+    an ablation fails its runs (recorded) and not the sweep. ``population``: how many seeds of one configuration
+    a worker trains together (see ``populations``).
     """
     if preset is not None:
         if preset not in PRESETS:
@@ -230,6 +237,8 @@ def plan(
     _unique("variants", [v.name for v in variants])
     if not isinstance(cpus_per_run, int) or cpus_per_run < 1:
         raise ConfigError(f"cpus_per_run={cpus_per_run!r} is invalid: must be a positive integer")
+    if not isinstance(population, int) or isinstance(population, bool) or population < 1:
+        raise ConfigError(f"population={population!r} is invalid: must be a positive integer")
     for key in [*(overrides or {}), *(k for v in variants for k in v.overrides)]:
         check_key(key)
     out_path = Path(out)
@@ -253,7 +262,28 @@ def plan(
                     if variant is not None:
                         cfg = cfg.replace(**variant.overrides)
                     configs.append(cfg)
-    return Plan(out_path, tuple(configs), cpus_per_run)
+    return Plan(out_path, tuple(configs), cpus_per_run, population)
+
+
+def _without_seed(cfg: Config) -> str:
+    """What a population's members share: the whole configuration but the seed."""
+    return json.dumps({k: v for k, v in cfg.to_dict().items() if k != "seed"}, sort_keys=True, default=str)
+
+
+def populations(configs: Sequence[Config], size: int) -> list[list[Config]]:
+    """``configs`` as the units a worker trains: the seeds of each configuration ``size`` at a time.
+
+    Members of one unit differ in their seed alone, in the order the configs come (the plan's: --seeds' order).
+    Units go by round: the first ``size`` seeds of every configuration, then the next, as a seed-major plan
+    does with single runs. ``size=1``: every config alone, in its order.
+    """
+    if size == 1:
+        return [[cfg] for cfg in configs]
+    by_key: dict[str, list[Config]] = {}
+    for cfg in configs:
+        by_key.setdefault(_without_seed(cfg), []).append(cfg)
+    chunks = [[members[i : i + size] for i in range(0, len(members), size)] for members in by_key.values()]
+    return [c[r] for r in range(max(map(len, chunks), default=0)) for c in chunks if r < len(c)]
 
 
 # --- the sweep's records
@@ -439,6 +469,10 @@ class Outcome:
     seconds: float = 0.0
 
 
+def _log_path(records: Path, name: str) -> Path:
+    return records / "logs" / f"{_record_name(name)}.log"
+
+
 def run_one(cfg_dict: dict[str, Any], sweep_id: str, cores: list[int] | None = None) -> dict[str, Any]:
     """Train one run of a sweep: the body of a local worker process or of a Ray task.
 
@@ -448,7 +482,12 @@ def run_one(cfg_dict: dict[str, Any], sweep_id: str, cores: list[int] | None = N
     cfg = Config.from_dict(cfg_dict)
     name = run_name(cfg)
     records = Path(cfg.out) / SWEEP_DIR
-    log_path = records / "logs" / f"{_record_name(name)}.log"
+    _take_over_process(_log_path(records, name), cores)
+    return dataclasses.asdict(_train_locked(cfg, name, records, sweep_id, cores))
+
+
+def _take_over_process(log_path: Path, cores: list[int] | None) -> None:
+    """This process's stdout, stderr and INFO log lines appended to ``log_path``; pinned to ``cores``."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
     log_fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     sys.stdout.flush()
@@ -466,7 +505,6 @@ def run_one(cfg_dict: dict[str, Any], sweep_id: str, cores: list[int] | None = N
         os.sched_setaffinity(0, cores)
     # several runs share a GPU in a sweep: JAX's default of taking 75% of its memory per process would not fit
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-    return dataclasses.asdict(_train_locked(cfg, name, records, sweep_id, cores))
 
 
 def _train_locked(cfg: Config, name: str, records: Path, sweep_id: str, cores: list[int] | None) -> Outcome:
@@ -521,18 +559,244 @@ def _train_locked(cfg: Config, name: str, records: Path, sweep_id: str, cores: l
         return Outcome(name, "done", mode, status.get("step"), status.get("last_eval"), None, seconds)
 
 
-def _record_crash(cfg: Config, sweep_id: str, why: str) -> Outcome:
-    """A worker that died without reporting (a signal, the OOM killer, a lost Ray node): say so in its run."""
+def _record_crash(cfg: Config, sweep_id: str, why: str, log: Path | None = None) -> Outcome:
+    """A worker that died without reporting (a signal, the OOM killer, a lost Ray node): say so in its run.
+
+    ``log``: the worker's log, where it is not the run's own (a population's).
+    """
     name = run_name(cfg)
     run_dir = runs.run_dir_for(cfg.out, cfg)
     error = f"WorkerDied: {why}"
-    log = Path(cfg.out) / SWEEP_DIR / "logs" / f"{_record_name(name)}.log"
+    log = log or _log_path(Path(cfg.out) / SWEEP_DIR, name)
     run_dir.mkdir(parents=True, exist_ok=True)
     runs.atomic_write_bytes(
         run_dir / ERROR_FILE, f"{error}\n\nrun {name}, sweep {sweep_id}, {_now()}; its log: {log}\n".encode()
     )
     log_event(Path(cfg.out) / SWEEP_DIR, "failed", sweep=sweep_id, run=name, error=error)
     return Outcome(name, "failed", error=error)
+
+
+# --- a population: the seeds of one configuration in one process
+
+
+def run_population(
+    cfg_dicts: list[dict[str, Any]], sweep_id: str, cores: list[int] | None = None
+) -> list[dict[str, Any]]:
+    """Train the runs of one population (configurations that differ in their seed alone) in this process.
+
+    As ``run_one``, it takes over the process; the population's output goes to its first member's log.
+    Returns each member's ``Outcome`` as a dict, in the members' order.
+    """
+    cfgs = [Config.from_dict(d) for d in cfg_dicts]
+    records = Path(cfgs[0].out) / SWEEP_DIR
+    log_path = _log_path(records, run_name(cfgs[0]))
+    _take_over_process(log_path, cores)
+    return [dataclasses.asdict(o) for o in _train_population_locked(cfgs, records, sweep_id, cores, log_path)]
+
+
+def _train_population_locked(
+    cfgs: Sequence[Config], records: Path, sweep_id: str, cores: list[int] | None, log_path: Path
+) -> list[Outcome]:
+    """Train a population's members under their locks; one locked elsewhere (busy) or done is left out.
+
+    The others are trained in as few populations as their checkpoints allow (``_resume_groups``), one after
+    the other; after an interruption the rest are left as they are.
+    """
+    outcomes: dict[str, Outcome] = {}
+    with contextlib.ExitStack() as locks:
+        todo: list[Config] = []
+        for cfg in cfgs:
+            name = run_name(cfg)
+            if not locks.enter_context(_run_lock(records, name)):
+                outcomes[name] = Outcome(name, "busy", error="another process is training it")
+                continue
+            status = _read_status(runs.run_dir_for(cfg.out, cfg))
+            if status.get("state") == "done" and int(status.get("step") or 0) >= cfg.total_steps:
+                outcomes[name] = Outcome(name, "skipped", step=status.get("step"), last_eval=status.get("last_eval"))
+                continue
+            todo.append(cfg)
+        stopped = False
+        for members, resume in _resume_groups(todo):
+            if stopped:  # interrupted: the members not begun yet are left as they are, as a sweep's queued runs
+                outcomes.update({run_name(c): Outcome(run_name(c), "interrupted") for c in members})
+                continue
+            try:
+                got = _train_members(members, resume, records, sweep_id, cores, log_path)
+            except KeyboardInterrupt:  # outside the training itself (which records its own)
+                got = [Outcome(run_name(c), "interrupted") for c in members]
+            outcomes.update({o.name: o for o in got})
+            stopped = any(o.result == "interrupted" for o in got)
+    return [outcomes[run_name(c)] for c in cfgs]
+
+
+def _resume_groups(cfgs: Sequence[Config]) -> list[tuple[list[Config], bool]]:
+    """The populations ``cfgs`` are trained as, in order, each with whether it resumes.
+
+    A population resumes all its seeds at one checkpoint step (``Trainer._resume_step``), so members with a
+    checkpoint go together where their checkpoints share a step past 0 (else each would lose its progress);
+    members without one start afresh together, after them.
+    """
+    resumable: list[tuple[list[Config], set[int]]] = []
+    fresh: list[Config] = []
+    for cfg in cfgs:
+        run_dir = runs.run_dir_for(cfg.out, cfg)
+        if runs.find_checkpoint(run_dir) is None:
+            fresh.append(cfg)
+            continue
+        held = runs.checkpoint_steps(run_dir)
+        steps = set(held) | ({0} if len(held) < 2 else set())  # as Trainer._resume_step counts them
+        for members, common in resumable:
+            if max(common & steps, default=0) > 0:
+                members.append(cfg)
+                common.intersection_update(steps)
+                break
+        else:
+            resumable.append(([cfg], steps))
+    return [(members, True) for members, _ in resumable] + ([(fresh, False)] if fresh else [])
+
+
+def _append_log_line(path: Path, line: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as f:
+        f.write(f"{time.strftime('%Y-%m-%d %H:%M:%S')} [dpsac] {line}\n")
+
+
+def _train_members(
+    cfgs: list[Config], resume: bool, records: Path, sweep_id: str, cores: list[int] | None, log_path: Path
+) -> list[Outcome]:
+    """One ``train_population`` call: each member's start and end recorded as a run's alone are."""
+    seeds = [c.seed for c in cfgs]
+    names = [run_name(c) for c in cfgs]
+    run_dirs = [runs.run_dir_for(c.out, c) for c in cfgs]
+    log = log_path.relative_to(records).as_posix()
+    modes: list[str] = []
+    for name, run_dir in zip(names, run_dirs, strict=True):
+        mode = "resume" if resume else ("restart" if run_dir.exists() and any(run_dir.iterdir()) else "fresh")
+        modes.append(mode)
+        (run_dir / ERROR_FILE).unlink(missing_ok=True)
+        reached = int(_read_status(run_dir).get("step") or 0)
+        log_event(
+            records,
+            "start",
+            sweep=sweep_id,
+            run=name,
+            mode=mode,
+            reached=reached,
+            pid=os.getpid(),
+            host=platform.node(),
+            cores=cores,
+            population=seeds,
+            log=log,
+        )
+        if _log_path(records, name) != log_path:  # a member's own log points to the population's
+            _append_log_line(
+                _log_path(records, name),
+                f"sweep {sweep_id}: {mode} {name} in a population of seeds {seeds}; its output is in {log_path}",
+            )
+    logging.getLogger("dpsac").info(
+        "sweep %s: a population of seeds %s, output here: %s",
+        sweep_id,
+        seeds,
+        ", ".join(
+            f"{mode} {name} (it had reached step {int(_read_status(d).get('step') or 0)})"
+            for mode, name, d in zip(modes, names, run_dirs, strict=True)
+        ),
+    )
+    t0 = time.monotonic()
+    try:
+        from dpsac.train import train_population
+
+        train_population(cfgs[0], seeds, resume=resume, overwrite=not resume, progress=False)
+    except BaseException as e:  # recorded for each member; the sweep goes on
+        tb = traceback.format_exc()
+        traceback.print_exc()
+        seconds = time.monotonic() - t0
+        return [
+            _member_end(e, tb, name, run_dir, mode, seeds, records, sweep_id, log_path, seconds)
+            for name, run_dir, mode in zip(names, run_dirs, modes, strict=True)
+        ]
+    seconds = time.monotonic() - t0
+    outcomes = []
+    for name, run_dir, mode in zip(names, run_dirs, modes, strict=True):
+        status = _read_status(run_dir)
+        log_event(records, "done", sweep=sweep_id, run=name, step=status.get("step"), seconds=round(seconds, 1))
+        outcomes.append(Outcome(name, "done", mode, status.get("step"), status.get("last_eval"), None, seconds))
+    return outcomes
+
+
+def _member_end(
+    e: BaseException,
+    tb: str,
+    name: str,
+    run_dir: Path,
+    mode: str,
+    seeds: list[int],
+    records: Path,
+    sweep_id: str,
+    log_path: Path,
+    seconds: float,
+) -> Outcome:
+    """How one member ended when its population raised ``e``, by its own status.json.
+
+    DivergenceError: some members diverged (failed) and the others finished (done).
+    """
+    from dpsac.train import DivergenceError
+
+    status = _read_status(run_dir)
+    state, step, last_eval = status.get("state"), status.get("step"), status.get("last_eval")
+    if state == "done" and isinstance(e, DivergenceError):
+        log_event(records, "done", sweep=sweep_id, run=name, step=step, seconds=round(seconds, 1))
+        return Outcome(name, "done", mode, step, last_eval, None, seconds)
+    if state != "diverged" and (isinstance(e, KeyboardInterrupt) or state == "interrupted"):
+        log_event(records, "interrupted", sweep=sweep_id, run=name, step=step)
+        return Outcome(name, "interrupted", mode, step, last_eval, None, seconds)
+    error = f"{type(e).__name__}: {e}"
+    if state == "diverged":
+        where = str(run_dir / "divergence.json")
+        # DivergenceError joins its members' "run diverged at step ..." with "; " (found inside each, too)
+        parts = re.split(r"; (?=run diverged at step )", str(e)) if isinstance(e, DivergenceError) else []
+        mine = [part for part in parts if where in part]
+        error = f"DivergenceError: {mine[0] if mine else f'run diverged at step {step}; diagnostics in {where}'}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    runs.atomic_write_bytes(
+        run_dir / ERROR_FILE,
+        f"{error}\n\nrun {name}, in a population of seeds {seeds}, sweep {sweep_id}, {_now()}; its log: "
+        f"{log_path}\n\n{tb}".encode(),
+    )
+    log_event(records, "failed", sweep=sweep_id, run=name, step=step, error=error)
+    return Outcome(name, "failed", mode, step, last_eval, error, seconds)
+
+
+def _record_population_crash(cfgs: Sequence[Config], sweep_id: str, why: str) -> list[Outcome]:
+    """A population's worker died without reporting: each member it had not finished is recorded as crashed.
+
+    What it had finished (its end in this sweep's events), skipped (done) or left to another process stays so.
+    """
+    out = Path(cfgs[0].out)
+    log = _log_path(out / SWEEP_DIR, run_name(cfgs[0]))
+    ended = {
+        e["run"]: e
+        for e in read_events(out)
+        if e.get("sweep") == sweep_id and e.get("event") in ("done", "failed", "interrupted")
+    }
+    outcomes = []
+    for cfg in cfgs:
+        name = run_name(cfg)
+        st = run_status(out, name, cfg.total_steps)
+        if name in ended:
+            end = ended[name]
+            outcomes.append(Outcome(name, end["event"], step=end.get("step"), error=end.get("error")))
+        elif st.state == "done":
+            outcomes.append(Outcome(name, "skipped", step=st.step, last_eval=st.last_eval))
+        elif st.state == "running":
+            outcomes.append(Outcome(name, "busy", error="another process is training it"))
+        else:
+            outcomes.append(_record_crash(cfg, sweep_id, why, log))
+    return outcomes
+
+
+def _record_unit_crash(unit: Sequence[Config], sweep_id: str, why: str) -> list[Outcome]:
+    return [_record_crash(unit[0], sweep_id, why)] if len(unit) == 1 else _record_population_crash(unit, sweep_id, why)
 
 
 # --- backends
@@ -550,10 +814,13 @@ def _interrupt(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def _local_worker(cfg_dict: dict[str, Any], sweep_id: str, cores: list[int], conn: Any) -> None:
+def _local_worker(cfg_dicts: list[dict[str, Any]], sweep_id: str, cores: list[int], conn: Any) -> None:
     # until training installs its own handler (checkpoint, then stop), SIGTERM stops the run like Ctrl-C
     signal.signal(signal.SIGTERM, _interrupt)
-    conn.send(run_one(cfg_dict, sweep_id, cores))
+    if len(cfg_dicts) == 1:
+        conn.send([run_one(cfg_dicts[0], sweep_id, cores)])
+    else:
+        conn.send(run_population(cfg_dicts, sweep_id, cores))
     conn.close()
 
 
@@ -564,39 +831,49 @@ def core_slots(workers: int | None, cpus_per_run: int) -> list[list[int]]:
     return [[cores[(i * cpus_per_run + j) % len(cores)] for j in range(cpus_per_run)] for i in range(n)]
 
 
+def _describe_start(unit: Sequence[Config]) -> str:
+    if len(unit) == 1:
+        return f"start {run_name(unit[0])}"
+    log = _log_path(Path(SWEEP_DIR), run_name(unit[0])).as_posix()
+    return f"start {', '.join(run_name(c) for c in unit)} as one population (its log: {log})"
+
+
 def _run_local(
-    configs: Sequence[Config], sweep_id: str, slots: list[list[int]], report: Callable[[str], None]
+    units: Sequence[list[Config]], sweep_id: str, slots: list[list[int]], report: Callable[[str], None]
 ) -> list[Outcome]:
+    """Each unit (one run, or a population: see ``populations``) in a worker process of its own."""
     ctx = multiprocessing.get_context("spawn")  # a fresh interpreter: JAX not yet imported, so threads apply
-    queue = deque(configs)
-    active: dict[int, tuple[Any, Any, Config]] = {}
+    queue = deque(units)
+    active: dict[int, tuple[Any, Any, list[Config]]] = {}
     outcomes: list[Outcome] = []
 
     def collect(slot: int) -> None:
-        proc, conn, cfg = active.pop(slot)
+        proc, conn, unit = active.pop(slot)
         proc.join()
         if conn.poll():
-            outcome = Outcome(**conn.recv())
+            got = [Outcome(**d) for d in conn.recv()]
         else:
             code = proc.exitcode
             why = f"signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
-            outcome = _record_crash(cfg, sweep_id, f"its worker process ended with {why} before reporting")
+            got = _record_unit_crash(unit, sweep_id, f"its worker process ended with {why} before reporting")
         conn.close()
-        outcomes.append(outcome)
-        report(_describe(outcome))
+        for outcome in got:
+            outcomes.append(outcome)
+            report(_describe(outcome))
 
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:
         while queue or active:
             for slot in range(len(slots)):
                 if slot not in active and queue:
-                    cfg = queue.popleft()
+                    unit = queue.popleft()
                     receiver, sender = ctx.Pipe(duplex=False)
-                    proc = ctx.Process(target=_local_worker, args=(cfg.to_dict(), sweep_id, slots[slot], sender))
+                    dicts = [c.to_dict() for c in unit]
+                    proc = ctx.Process(target=_local_worker, args=(dicts, sweep_id, slots[slot], sender))
                     proc.start()
                     sender.close()
-                    active[slot] = (proc, receiver, cfg)
-                    report(f"start {run_name(cfg)} on core(s) {','.join(map(str, slots[slot]))}")
+                    active[slot] = (proc, receiver, unit)
+                    report(f"{_describe_start(unit)} on core(s) {','.join(map(str, slots[slot]))}")
             sentinels = {proc.sentinel: slot for slot, (proc, _, _) in active.items()}
             for ready in multiprocessing.connection.wait(list(sentinels)):
                 collect(sentinels[ready])
@@ -611,7 +888,7 @@ def _run_local(
             if active[slot][0].is_alive():
                 active[slot][0].kill()
             collect(slot)
-        outcomes.extend(Outcome(run_name(c), "interrupted") for c in queue)
+        outcomes.extend(Outcome(run_name(c), "interrupted") for unit in queue for c in unit)
     finally:
         signal.signal(signal.SIGTERM, previous)
     return outcomes
@@ -647,7 +924,7 @@ def _ray_connect(address: str | None) -> Any:
 
 def _run_ray(
     ray: Any,
-    configs: Sequence[Config],
+    units: Sequence[list[Config]],
     sweep_id: str,
     cpus_per_run: int,
     gpus_per_run: float,
@@ -659,24 +936,37 @@ def _run_ray(
         f"ray: {resources.get('CPU', 0):.0f} CPUs, {resources.get('GPU', 0):.0f} GPUs; "
         f"this node at {ray.util.get_node_ip_address()}"
     )
-    # max_calls=1: each run gets a fresh worker process, so its JAX threading and device settings apply
-    task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_calls=1)(run_one)
-    pending = {task.remote(cfg.to_dict(), sweep_id): cfg for cfg in configs}
-    report(f"ray: {len(pending)} runs submitted, {cpus_per_run} CPU(s) and {gpus_per_run} GPU(s) each")
+    # max_calls=1: each run (or population) gets a fresh worker process, so its JAX threading and device
+    # settings apply
+    options = dict(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_calls=1)
+    task = ray.remote(**options)(run_one)
+    population_task = ray.remote(**options)(run_population)
+
+    def submit(unit: list[Config]) -> Any:
+        if len(unit) == 1:
+            return task.remote(unit[0].to_dict(), sweep_id)
+        return population_task.remote([c.to_dict() for c in unit], sweep_id)
+
+    pending = {submit(unit): unit for unit in units}
+    n_runs = sum(map(len, units))
+    what = f"{n_runs} runs" if n_runs == len(units) else f"{n_runs} runs in {len(units)} tasks (populations)"
+    report(f"ray: {what} submitted, {cpus_per_run} CPU(s) and {gpus_per_run} GPU(s) each")
     try:
         while pending:
             (ref,), _ = ray.wait(list(pending), num_returns=1)
-            cfg = pending.pop(ref)
+            unit = pending.pop(ref)
             try:
-                outcome = Outcome(**ray.get(ref))
+                result = ray.get(ref)
+                got = [Outcome(**d) for d in (result if isinstance(result, list) else [result])]
             except ray.exceptions.RayError as e:
-                outcome = _record_crash(cfg, sweep_id, f"its Ray task failed: {_first_line(str(e))}")
-            outcomes.append(outcome)
-            report(_describe(outcome))
+                got = _record_unit_crash(unit, sweep_id, f"its Ray task failed: {_first_line(str(e))}")
+            for outcome in got:
+                outcomes.append(outcome)
+                report(_describe(outcome))
     except KeyboardInterrupt:
         for ref in pending:
             ray.cancel(ref)  # a KeyboardInterrupt in the task: it writes its status and stops
-        outcomes.extend(Outcome(run_name(c), "interrupted") for c in pending.values())
+        outcomes.extend(Outcome(run_name(c), "interrupted") for unit in pending.values() for c in unit)
         report("stopping: rerun the same command to continue")
     return outcomes
 
@@ -757,6 +1047,11 @@ def describe(p: Plan) -> str:
         resumable = runs.find_checkpoint(runs.run_dir_for(cfg.out, cfg)) is not None
         what_now = f"resume from its checkpoint (step {st.step} reached)" if resumable else "start again"
         lines.append(f"{st.name}: {what_now}" + (f"; it failed: {st.error}" if st.state == "failed" else ""))
+    if p.population > 1:
+        todo = [c for c in p.configs if run_status(p.out, run_name(c), c.total_steps).state not in ("done", "running")]
+        for unit in populations(todo, p.population):
+            if len(unit) > 1:
+                lines.append(f"one population, in one process: {', '.join(run_name(c) for c in unit)}")
     lines.append(f"{len(p.configs)} runs into {p.out}")
     return "\n".join(lines)
 
@@ -785,7 +1080,8 @@ def _sweep(p: Plan, ray: Any, workers: int | None, gpus_per_run: float, say: Cal
     sweep_id = f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
     _update_manifest(p)
     backend = "local" if ray is None else "ray"
-    log_event(p.records, "sweep-start", sweep=sweep_id, runs=len(p.configs), backend=backend, argv=sys.argv)
+    extra = {"population": p.population} if p.population > 1 else {}
+    log_event(p.records, "sweep-start", sweep=sweep_id, runs=len(p.configs), backend=backend, argv=sys.argv, **extra)
 
     todo: list[Config] = []
     outcomes: list[Outcome] = []
@@ -798,11 +1094,13 @@ def _sweep(p: Plan, ray: Any, workers: int | None, gpus_per_run: float, say: Cal
             outcomes.append(Outcome(st.name, "busy", error="another process is training it"))
         else:
             todo.append(cfg)
-    say(f"{len(p.configs)} runs: {len(outcomes)} done or running elsewhere, {len(todo)} to train")
+    units = populations(todo, p.population)  # over the runs still to train, so that a rerun fills populations
+    together = f", in {len(units)} processes (populations of up to {p.population} seeds)" if p.population > 1 else ""
+    say(f"{len(p.configs)} runs: {len(outcomes)} done or running elsewhere, {len(todo)} to train{together}")
     if ray is not None:
-        outcomes += _run_ray(ray, todo, sweep_id, p.cpus_per_run, gpus_per_run, say)
+        outcomes += _run_ray(ray, units, sweep_id, p.cpus_per_run, gpus_per_run, say)
     else:
-        outcomes += _run_local(todo, sweep_id, core_slots(workers, p.cpus_per_run), say)
+        outcomes += _run_local(units, sweep_id, core_slots(workers, p.cpus_per_run), say)
     result = SweepResult(p.out, tuple(outcomes))
     log_event(p.records, "sweep-end", sweep=sweep_id, **{r: result.count(r) for r in get_args(Result)})
     return result
