@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -162,3 +163,12 @@ def test_the_installed_command_exits_2_with_one_line(tmp_path: Path) -> None:
     assert not (tmp_path / "r").exists()
     version = subprocess.run([sys.executable, "-m", "dpsac.cli", "--version"], capture_output=True, text=True)
     assert version.stdout.startswith("dpsac ")
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity"), reason="CPU affinity is Linux's")
+def test_one_thread_confines_the_process_to_one_core() -> None:
+    # XLA's own flag does not keep a matmul on one core (JAX 0.10), so the process itself is confined
+    code = "import os; from dpsac.device import configure_threads; "
+    code += "configure_threads(1); print(len(os.sched_getaffinity(0)), os.environ.get('XLA_FLAGS', ''))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out[0] == "1" and "--xla_cpu_multi_thread_eigen=false" in out[1:]

@@ -21,10 +21,12 @@ log = logging.getLogger(__name__)
 def configure_threads(threads: int | None, device: Device = "auto") -> None:
     """Set XLA's CPU threading (and skip GPU discovery for --device cpu) before JAX starts.
 
-    One thread: XLA's intra-op thread pool is switched off, the fastest setting for one run per core
-    (measured: pinning a multi-threaded XLA to one core instead is about 1.5x slower). N threads, fewer
-    than the cores this process may use: the process is confined to N of them, since XLA sizes its thread
-    pool by the cores it can run on and has no flag for the count.
+    N threads, fewer than the cores this process may use: the process is confined to the first N of them,
+    since XLA sizes its thread pool by the cores it can run on and has no flag for the count (measured on
+    JAX 0.10: ``--xla_cpu_multi_thread_eigen=false`` alone still ran a matmul on both cores of two). For one
+    thread that flag is set too, so that XLA does not spread work over threads that share the one core.
+    Several runs started by hand with ``threads`` would share the same first cores: ``dpsac sweep`` pins
+    each of its runs to its own cores instead (or use ``taskset``).
     """
     if device == "cpu":
         os.environ.setdefault("JAX_PLATFORMS", "cpu")
@@ -38,7 +40,7 @@ def configure_threads(threads: int | None, device: Device = "auto") -> None:
         flags = os.environ.get("XLA_FLAGS", "")
         if flag not in flags:
             os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
-    elif hasattr(os, "sched_setaffinity"):
+    if hasattr(os, "sched_setaffinity"):
         usable = sorted(os.sched_getaffinity(0))
         if threads < len(usable):
             os.sched_setaffinity(0, usable[:threads])
