@@ -165,8 +165,9 @@ def test_train_seeds_on_the_command_line(tmp_path: Path) -> None:
     assert done.stdout.split() == [str(d) for d in dirs]
     evals = [without(read_rows(d / "eval.csv"), "wall_time") for d in dirs]
     assert all(len(e) == 1 for e in evals) and evals[0] != evals[1]
-    clash = subprocess.run([*cmd, "--seed", "1", "--seeds", "3", "4"], capture_output=True, text=True, cwd=TESTS)
-    assert clash.returncode == 2 and "conflict" in clash.stderr and len(clash.stderr.strip().splitlines()) == 1
+    for seed in ("0", "1"):  # 0 is --seed's default, and still a clash when given
+        clash = subprocess.run([*cmd, "--seed", seed, "--seeds", "3", "4"], capture_output=True, text=True, cwd=TESTS)
+        assert clash.returncode == 2 and "conflict" in clash.stderr and len(clash.stderr.strip().splitlines()) == 1
 
 
 def test_several_updates_per_step_in_a_population(tmp_path: Path) -> None:

@@ -296,7 +296,7 @@ def cmd_train(ns: argparse.Namespace) -> int:
     from dpsac.train import DivergenceError, Interrupted, train_population
 
     cfg = config_from_args(ns)
-    if ns.seeds is not None and cfg.seed != 0:
+    if ns.seeds is not None and getattr(ns, "seed_given", cfg.seed != 0):
         raise ConfigError(f"--seed {cfg.seed} and --seeds {' '.join(map(str, ns.seeds))} conflict: give one")
     try:
         run_dirs = train_population(
@@ -435,7 +435,10 @@ def cmd_report(ns: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    ns = parser.parse_args(argv)
+    args = list(sys.argv[1:] if argv is None else argv)
+    ns = parser.parse_args(args)
+    # --seed's default (0) cannot tell "not given" from "--seed 0": look at the arguments themselves
+    ns.seed_given = any(a == "--seed" or a.startswith("--seed=") for a in args)
     _setup_logging(getattr(ns, "quiet", False))
     try:
         if ns.command == "train":
