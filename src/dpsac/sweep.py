@@ -473,19 +473,6 @@ def _log_path(records: Path, name: str) -> Path:
     return records / "logs" / f"{_record_name(name)}.log"
 
 
-def run_one(cfg_dict: dict[str, Any], sweep_id: str, cores: list[int] | None = None) -> dict[str, Any]:
-    """Train one run of a sweep: the body of a local worker process or of a Ray task.
-
-    It takes over the process (its stdout and stderr go to the run's log, its CPU affinity is set), so it is
-    only called in a process started for it. Returns an ``Outcome`` as a dict (plain data, for pipes and Ray).
-    """
-    cfg = Config.from_dict(cfg_dict)
-    name = run_name(cfg)
-    records = Path(cfg.out) / SWEEP_DIR
-    _take_over_process(_log_path(records, name), cores)
-    return dataclasses.asdict(_train_locked(cfg, name, records, sweep_id, cores))
-
-
 def _take_over_process(log_path: Path, cores: list[int] | None) -> None:
     """This process's stdout, stderr and INFO log lines appended to ``log_path``; pinned to ``cores``."""
     log_path.parent.mkdir(parents=True, exist_ok=True)
@@ -507,58 +494,6 @@ def _take_over_process(log_path: Path, cores: list[int] | None) -> None:
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
 
-def _train_locked(cfg: Config, name: str, records: Path, sweep_id: str, cores: list[int] | None) -> Outcome:
-    run_dir = runs.run_dir_for(cfg.out, cfg)
-    with _run_lock(records, name) as held:
-        if not held:
-            return Outcome(name, "busy", error="another process is training it")
-        status = _read_status(run_dir)
-        if status.get("state") == "done" and int(status.get("step") or 0) >= cfg.total_steps:
-            return Outcome(name, "skipped", step=status.get("step"), last_eval=status.get("last_eval"))
-        resume = runs.find_checkpoint(run_dir) is not None
-        mode = "resume" if resume else ("restart" if run_dir.exists() and any(run_dir.iterdir()) else "fresh")
-        (run_dir / ERROR_FILE).unlink(missing_ok=True)
-        reached = int(status.get("step") or 0)  # where it stopped; a resume continues from its last checkpoint
-        log_event(
-            records,
-            "start",
-            sweep=sweep_id,
-            run=name,
-            mode=mode,
-            reached=reached,
-            pid=os.getpid(),
-            host=platform.node(),
-            cores=cores,
-        )
-        logging.getLogger("dpsac").info("sweep %s: %s %s (it had reached step %d)", sweep_id, mode, name, reached)
-        t0 = time.monotonic()
-        try:
-            from dpsac.train import train
-
-            # no checkpoint: nothing to continue, so a leftover directory (killed before its first
-            # checkpoint, or a failed start) is cleared rather than appended to
-            train(cfg, resume=resume, overwrite=not resume, progress=False)
-        except BaseException as e:  # a run's failure is recorded and the sweep goes on
-            status = _read_status(run_dir)
-            seconds = time.monotonic() - t0
-            if isinstance(e, KeyboardInterrupt) or status.get("state") == "interrupted":
-                log_event(records, "interrupted", sweep=sweep_id, run=name, step=status.get("step"))
-                return Outcome(name, "interrupted", mode, status.get("step"), status.get("last_eval"), None, seconds)
-            error = f"{type(e).__name__}: {e}"
-            run_dir.mkdir(parents=True, exist_ok=True)
-            runs.atomic_write_bytes(
-                run_dir / ERROR_FILE,
-                f"{error}\n\nrun {name}, sweep {sweep_id}, {_now()}\n\n{traceback.format_exc()}".encode(),
-            )
-            traceback.print_exc()
-            log_event(records, "failed", sweep=sweep_id, run=name, step=status.get("step"), error=error)
-            return Outcome(name, "failed", mode, status.get("step"), status.get("last_eval"), error, seconds)
-        status = _read_status(run_dir)
-        seconds = time.monotonic() - t0
-        log_event(records, "done", sweep=sweep_id, run=name, step=status.get("step"), seconds=round(seconds, 1))
-        return Outcome(name, "done", mode, status.get("step"), status.get("last_eval"), None, seconds)
-
-
 def _record_crash(cfg: Config, sweep_id: str, why: str, log: Path | None = None) -> Outcome:
     """A worker that died without reporting (a signal, the OOM killer, a lost Ray node): say so in its run.
 
@@ -576,16 +511,16 @@ def _record_crash(cfg: Config, sweep_id: str, why: str, log: Path | None = None)
     return Outcome(name, "failed", error=error)
 
 
-# --- a population: the seeds of one configuration in one process
+# --- a unit of a sweep: one run, or a population (the seeds of one configuration in one process)
 
 
-def run_population(
-    cfg_dicts: list[dict[str, Any]], sweep_id: str, cores: list[int] | None = None
-) -> list[dict[str, Any]]:
-    """Train the runs of one population (configurations that differ in their seed alone) in this process.
+def run_unit(cfg_dicts: list[dict[str, Any]], sweep_id: str, cores: list[int] | None = None) -> list[dict[str, Any]]:
+    """Train one unit of a sweep, a run or a population (configurations that differ in their seed alone):
+    the body of a local worker process or of a Ray task.
 
-    As ``run_one``, it takes over the process; the population's output goes to its first member's log.
-    Returns each member's ``Outcome`` as a dict, in the members' order.
+    It takes over the process (its stdout and stderr go to the first member's log, its CPU affinity is set),
+    so it is only called in a process started for it. Returns each member's ``Outcome`` as a dict (plain
+    data, for pipes and Ray), in the members' order.
     """
     cfgs = [Config.from_dict(d) for d in cfg_dicts]
     records = Path(cfgs[0].out) / SWEEP_DIR
@@ -597,7 +532,7 @@ def run_population(
 def _train_population_locked(
     cfgs: Sequence[Config], records: Path, sweep_id: str, cores: list[int] | None, log_path: Path
 ) -> list[Outcome]:
-    """Train a population's members under their locks; one locked elsewhere (busy) or done is left out.
+    """Train a unit's members under their locks; one locked elsewhere (busy) or done is left out.
 
     The others are trained in as few populations as their checkpoints allow (``_resume_groups``), one after
     the other; after an interruption the rest are left as they are.
@@ -621,7 +556,7 @@ def _train_population_locked(
                 outcomes.update({run_name(c): Outcome(run_name(c), "interrupted") for c in members})
                 continue
             try:
-                got = _train_members(members, resume, records, sweep_id, cores, log_path)
+                got = _train_members(members, resume, records, sweep_id, cores, log_path, alone=len(cfgs) == 1)
             except KeyboardInterrupt:  # outside the training itself (which records its own)
                 got = [Outcome(run_name(c), "interrupted") for c in members]
             outcomes.update({o.name: o for o in got})
@@ -662,57 +597,64 @@ def _append_log_line(path: Path, line: str) -> None:
 
 
 def _train_members(
-    cfgs: list[Config], resume: bool, records: Path, sweep_id: str, cores: list[int] | None, log_path: Path
+    cfgs: list[Config],
+    resume: bool,
+    records: Path,
+    sweep_id: str,
+    cores: list[int] | None,
+    log_path: Path,
+    alone: bool,
 ) -> list[Outcome]:
-    """One ``train_population`` call: each member's start and end recorded as a run's alone are."""
+    """One ``train_population`` call: each member's start and end recorded as a run's alone are.
+
+    ``alone``: the unit is one run (not a population), whose records stay as they always were.
+    """
     seeds = [c.seed for c in cfgs]
     names = [run_name(c) for c in cfgs]
     run_dirs = [runs.run_dir_for(c.out, c) for c in cfgs]
-    log = log_path.relative_to(records).as_posix()
+    # a population's start events also name its seeds and its log (a run alone logs to its own)
+    extra = {} if alone else {"population": seeds, "log": log_path.relative_to(records).as_posix()}
     modes: list[str] = []
+    reached: list[int] = []  # where each stopped; a resume continues from its last checkpoint
     for name, run_dir in zip(names, run_dirs, strict=True):
         mode = "resume" if resume else ("restart" if run_dir.exists() and any(run_dir.iterdir()) else "fresh")
         modes.append(mode)
         (run_dir / ERROR_FILE).unlink(missing_ok=True)
-        reached = int(_read_status(run_dir).get("step") or 0)
+        reached.append(int(_read_status(run_dir).get("step") or 0))
         log_event(
             records,
             "start",
             sweep=sweep_id,
             run=name,
             mode=mode,
-            reached=reached,
+            reached=reached[-1],
             pid=os.getpid(),
             host=platform.node(),
             cores=cores,
-            population=seeds,
-            log=log,
+            **extra,
         )
         if _log_path(records, name) != log_path:  # a member's own log points to the population's
             _append_log_line(
                 _log_path(records, name),
                 f"sweep {sweep_id}: {mode} {name} in a population of seeds {seeds}; its output is in {log_path}",
             )
-    logging.getLogger("dpsac").info(
-        "sweep %s: a population of seeds %s, output here: %s",
-        sweep_id,
-        seeds,
-        ", ".join(
-            f"{mode} {name} (it had reached step {int(_read_status(d).get('step') or 0)})"
-            for mode, name, d in zip(modes, names, run_dirs, strict=True)
-        ),
-    )
+    if not alone:
+        logging.getLogger("dpsac").info("sweep %s: a population of seeds %s, output here:", sweep_id, seeds)
+    for mode, name, r in zip(modes, names, reached, strict=True):
+        logging.getLogger("dpsac").info("sweep %s: %s %s (it had reached step %d)", sweep_id, mode, name, r)
     t0 = time.monotonic()
     try:
         from dpsac.train import train_population
 
+        # no checkpoint: nothing to continue, so a leftover directory (killed before its first
+        # checkpoint, or a failed start) is cleared rather than appended to
         train_population(cfgs[0], seeds, resume=resume, overwrite=not resume, progress=False)
     except BaseException as e:  # recorded for each member; the sweep goes on
         tb = traceback.format_exc()
         traceback.print_exc()
         seconds = time.monotonic() - t0
         return [
-            _member_end(e, tb, name, run_dir, mode, seeds, records, sweep_id, log_path, seconds)
+            _member_end(e, tb, name, run_dir, mode, seeds, records, sweep_id, log_path, seconds, alone)
             for name, run_dir, mode in zip(names, run_dirs, modes, strict=True)
         ]
     seconds = time.monotonic() - t0
@@ -735,6 +677,7 @@ def _member_end(
     sweep_id: str,
     log_path: Path,
     seconds: float,
+    alone: bool,
 ) -> Outcome:
     """How one member ended when its population raised ``e``, by its own status.json.
 
@@ -758,11 +701,10 @@ def _member_end(
         mine = [part for part in parts if where in part]
         error = f"DivergenceError: {mine[0] if mine else f'run diverged at step {step}; diagnostics in {where}'}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    runs.atomic_write_bytes(
-        run_dir / ERROR_FILE,
-        f"{error}\n\nrun {name}, in a population of seeds {seeds}, sweep {sweep_id}, {_now()}; its log: "
-        f"{log_path}\n\n{tb}".encode(),
-    )
+    where = f"in a population of seeds {seeds}, sweep {sweep_id}, {_now()}; its log: {log_path}"
+    if alone:  # a run alone: its log is its own, named after it
+        where = f"sweep {sweep_id}, {_now()}"
+    runs.atomic_write_bytes(run_dir / ERROR_FILE, f"{error}\n\nrun {name}, {where}\n\n{tb}".encode())
     log_event(records, "failed", sweep=sweep_id, run=name, step=step, error=error)
     return Outcome(name, "failed", mode, step, last_eval, error, seconds)
 
@@ -817,10 +759,7 @@ def _interrupt(signum: int, frame: Any) -> None:
 def _local_worker(cfg_dicts: list[dict[str, Any]], sweep_id: str, cores: list[int], conn: Any) -> None:
     # until training installs its own handler (checkpoint, then stop), SIGTERM stops the run like Ctrl-C
     signal.signal(signal.SIGTERM, _interrupt)
-    if len(cfg_dicts) == 1:
-        conn.send([run_one(cfg_dicts[0], sweep_id, cores)])
-    else:
-        conn.send(run_population(cfg_dicts, sweep_id, cores))
+    conn.send(run_unit(cfg_dicts, sweep_id, cores))
     conn.close()
 
 
@@ -938,16 +877,8 @@ def _run_ray(
     )
     # max_calls=1: each run (or population) gets a fresh worker process, so its JAX threading and device
     # settings apply
-    options = dict(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_calls=1)
-    task = ray.remote(**options)(run_one)
-    population_task = ray.remote(**options)(run_population)
-
-    def submit(unit: list[Config]) -> Any:
-        if len(unit) == 1:
-            return task.remote(unit[0].to_dict(), sweep_id)
-        return population_task.remote([c.to_dict() for c in unit], sweep_id)
-
-    pending = {submit(unit): unit for unit in units}
+    task = ray.remote(num_cpus=cpus_per_run, num_gpus=gpus_per_run, max_calls=1)(run_unit)
+    pending = {task.remote([c.to_dict() for c in unit], sweep_id): unit for unit in units}
     n_runs = sum(map(len, units))
     what = f"{n_runs} runs" if n_runs == len(units) else f"{n_runs} runs in {len(units)} tasks (populations)"
     report(f"ray: {what} submitted, {cpus_per_run} CPU(s) and {gpus_per_run} GPU(s) each")
@@ -956,8 +887,7 @@ def _run_ray(
             (ref,), _ = ray.wait(list(pending), num_returns=1)
             unit = pending.pop(ref)
             try:
-                result = ray.get(ref)
-                got = [Outcome(**d) for d in (result if isinstance(result, list) else [result])]
+                got = [Outcome(**d) for d in ray.get(ref)]
             except ray.exceptions.RayError as e:
                 got = _record_unit_crash(unit, sweep_id, f"its Ray task failed: {_first_line(str(e))}")
             for outcome in got:
