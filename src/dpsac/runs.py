@@ -338,6 +338,12 @@ def checkpoint_steps(run_dir: Path) -> list[int]:
     return steps
 
 
+def resumable_steps(held: Sequence[int]) -> set[int]:
+    """The steps a seed of a population may resume at, from its ``checkpoint_steps``: those, and 0 (start
+    again) where it holds none or only its first, so that a kill during the first checkpoints restarts."""
+    return set(held) | ({0} if len(held) < 2 else set())
+
+
 def load_checkpoint(run_dir: Path, step: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The newest valid checkpoint (at ``step``, if given); a corrupt one falls back to the one before, with a warning.
 

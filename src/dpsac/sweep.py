@@ -578,8 +578,7 @@ def _resume_groups(cfgs: Sequence[Config]) -> list[tuple[list[Config], bool]]:
         if runs.find_checkpoint(run_dir) is None:
             fresh.append(cfg)
             continue
-        held = runs.checkpoint_steps(run_dir)
-        steps = set(held) | ({0} if len(held) < 2 else set())  # as Trainer._resume_step counts them
+        steps = runs.resumable_steps(runs.checkpoint_steps(run_dir))  # as the population will count them
         for members, common in resumable:
             if max(common & steps, default=0) > 0:
                 members.append(cfg)

@@ -454,9 +454,7 @@ class Trainer:
         held = [runs.checkpoint_steps(lane.run_dir) for lane in self.lanes]
         if len(self.lanes) == 1:
             return held[0][0] if held[0] else None
-        # a seed with no checkpoint, or only its first, may also start again from step 0
-        options = [set(h) | ({0} if len(h) < 2 else set()) for h in held]
-        common = set.intersection(*options)
+        common = set.intersection(*map(runs.resumable_steps, held))
         if not common:
             where = ", ".join(f"seed {lane.cfg.seed}: {h or 'none'}" for lane, h in zip(self.lanes, held, strict=True))
             raise ConfigError(
