@@ -92,6 +92,8 @@ MATRIX: list[tuple[list[str], str]] = [
     (["train", "--algo", "ppo"], "argument --algo: invalid choice: 'ppo'"),
     (["train", "--batch-size", "many"], "argument --batch-size: invalid int value: 'many'"),
     (["train", "--out", "{a_file}"], "is not a writable directory"),
+    (["train", "--seeds", "1", "1"], "seeds=[1, 1] is invalid: give one or more distinct seeds"),
+    (["train", "--seed", "0", "--seeds", "1", "2"], "--seed 0 and --seeds 1 2 conflict"),
     # eval
     (["eval", "{missing}"], "is invalid: not a directory"),
     (["eval", "{empty_runs}"], "holds no policy.json + policy.safetensors"),
@@ -109,6 +111,9 @@ MATRIX: list[tuple[list[str], str]] = [
     (["sweep", "--status", "{missing}"], "is not a directory"),
     (["sweep", "--algos", "sac", "--envs", "NoSuch-v0", "--seeds", "0"], "env='NoSuch-v0' is invalid"),
     (["sweep", "--algos", "sac", "--envs", "Hopper-v5", "CartPole-v1", "--seeds", "0"], "continuous Box action"),
+    # bench
+    (["bench", "--population", "0"], "argument --population: '0' is invalid: must be an integer >= 1"),
+    (["bench", "--pop-steps", "-5"], "argument --pop-steps: '-5' is invalid: must be an integer >= 1"),
     # report
     (["report", "{missing}"], "is invalid: not a directory"),
     (["report", "{empty_runs}"], "holds no run directories"),

@@ -31,6 +31,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
@@ -416,18 +417,35 @@ def _sweep(ns: argparse.Namespace) -> None:
     print(f"  aggregate / ({n} x one-core rate): {together['aggregate_sps'] / (n * alone['sps']):.2f}")
 
 
+def _at_least(minimum: int) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum``, else an error naming the value."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = minimum - 1
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{text!r} is invalid: must be an integer >= {minimum}")
+        return value
+
+    return parse
+
+
 def add_arguments(ap: argparse.ArgumentParser) -> None:
     ap.add_argument("--env", default="HalfCheetah-v5", help="task (default: HalfCheetah-v5)")
     ap.add_argument(
         "--threads",
-        type=int,
+        type=_at_least(1),
         default=min(2, os.cpu_count() or 1),
         help="CPU threads of every library (default: 2, or the cores there are)",
     )
     ap.add_argument("--device", choices=["cpu", "cuda"], default="cpu", help="where dpsac's JAX runs (default: cpu)")
-    ap.add_argument("--warmup", type=int, default=1_000, help="random steps before learning (default: 1000)")
-    ap.add_argument("--steps", type=int, default=3_000, help="steps measured after the warm-up (default: 3000)")
-    ap.add_argument("--skip", type=int, default=500, help="first learning steps left out (default: 500)")
+    ap.add_argument("--warmup", type=_at_least(0), default=1_000, help="random steps before learning (default: 1000)")
+    ap.add_argument(
+        "--steps", type=_at_least(1), default=3_000, help="steps measured after the warm-up (default: 3000)"
+    )
+    ap.add_argument("--skip", type=_at_least(0), default=500, help="first learning steps left out (default: 500)")
     ap.add_argument(
         "--only",
         choices=["memory", "update", "e2e", "population", "sweep"],
@@ -444,7 +462,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     )
     ap.add_argument(
         "--population",
-        type=int,
+        type=_at_least(1),
         nargs="+",
         default=[1, 2, 4],
         metavar="N",
@@ -452,7 +470,7 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
     )
     ap.add_argument(
         "--pop-steps",
-        type=int,
+        type=_at_least(1),
         default=1_500,
         help="steps measured after the warm-up for populations and the sweep (default: 1500)",
     )
