@@ -164,4 +164,4 @@ def test_bad_input(
 
 def test_the_matrix_is_large() -> None:
     commands = {argv[0] for argv, _ in MATRIX}
-    assert len(MATRIX) >= 25 and commands == {"train", "eval", "sweep", "report"}
+    assert len(MATRIX) >= 25 and commands == {"train", "eval", "sweep", "report", "bench"}
