@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any, Literal, NoReturn, get_args, get_origin
 
 from dpsac import __version__
-from dpsac.config import ALGOS, Config, ConfigError
+from dpsac.config import ALGOS, IMPLS, Config, ConfigError
 from dpsac.export import FORMATS as EXPORT_FORMATS
 
 EXIT_BAD_INPUT, EXIT_DIVERGED = 2, 3
@@ -174,6 +174,16 @@ def _add_sweep_parser(sub: Any) -> None:
         choices=list(PRESETS),
         help="paper: dpsac sac td3 x Ant/HalfCheetah/Hopper/Walker2d-v5 x seeds 0-4 with Table 1's settings; "
         "--algos, --envs or --seeds given replace that axis",
+    )
+    grid.add_argument(
+        "--impls",
+        nargs="+",
+        choices=IMPLS,
+        default=["dpsac"],
+        metavar="IMPL",
+        help="who trains each run, of: dpsac sb3 (default: dpsac). sb3: Stable-Baselines3's sac or td3 at the same "
+        "settings, evaluated by dpsac's protocol under the label sb3-<algo>, for parity checks "
+        "(pip install 'dpsac[bench]')",
     )
     grid.add_argument("--out", default="runs", help="root of the run directories (default: runs)")
     grid.add_argument(
@@ -402,6 +412,7 @@ def cmd_sweep(ns: argparse.Namespace) -> int:
         preset=ns.preset,
         overrides=sweep.parse_overrides(ns.overrides),
         variants=[sweep.parse_variant(v) for v in ns.variants],
+        impls=ns.impls,
         cpus_per_run=ns.cpus_per_run,
         population=ns.population,
     )

@@ -19,8 +19,10 @@ Select = Literal["min-logp", "max-logp"]
 SelectScope = Literal["sample", "batch"]
 EvalPolicy = Literal["select", "1", "2"]
 Device = Literal["auto", "cpu", "cuda"]
+Impl = Literal["dpsac", "sb3"]
 
 ALGOS: tuple[str, ...] = get_args(Algo)
+IMPLS: tuple[str, ...] = get_args(Impl)
 # A label names a directory: no separators, no '.' or '..', nothing a shell must quote.
 LABEL_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
@@ -55,7 +57,12 @@ class Config:
     label: str | None = _f(
         None,
         "name of the run in results and its directory's <algo> part, <out>/<env>/<label>/seed_<k>/; "
-        "default: the algo (a sweep's variants set it)",
+        "default: the algo, or sb3-<algo> with impl=sb3 (a sweep's variants set it)",
+    )
+    impl: Impl = _f(
+        "dpsac",
+        "who trains the agent: dpsac, or sb3 (Stable-Baselines3's sac or td3 at these settings, evaluated by "
+        "dpsac's protocol into the same files, for parity checks; pip install 'dpsac[bench]')",
     )
     total_steps: int = _f(1_000_000, "environment steps to train for", "Table 1")
     exploration_steps: int | None = _f(
@@ -117,6 +124,14 @@ class Config:
     policy_delay: int = _f(2, "TD3: critic updates per actor and target update", "TD3 paper")
 
     @property
+    def run_label(self) -> str:
+        """The run's name in results and its directory: the label, else the algo (sb3-<algo> for SB3's, so
+        that its runs stand beside dpsac's own of the algo, never in their directory)."""
+        if self.label is not None:
+            return self.label
+        return f"sb3-{self.algo}" if self.impl == "sb3" else self.algo
+
+    @property
     def polyak(self) -> float:
         """The paper's rho: Qtarg <- rho * Qtarg + (1 - rho) * Q."""
         return 1.0 - self.tau
@@ -176,6 +191,7 @@ def validate(cfg: Config) -> None:
         "select_scope": get_args(SelectScope),
         "eval_policy": get_args(EvalPolicy),
         "device": get_args(Device),
+        "impl": get_args(Impl),
     }
     for name, allowed in literal_fields.items():
         value = getattr(cfg, name)
@@ -242,6 +258,10 @@ def validate(cfg: Config) -> None:
         cfg.batch_size,
         f"at most buffer_size ({cfg.buffer_size})",
     )
+    if cfg.impl == "sb3":
+        from dpsac.sb3 import check_sb3
+
+        check_sb3(cfg)
     # an optional integration: say what to install before anything is written, not at the first log line
     if cfg.wandb and importlib.util.find_spec("wandb") is None:
         raise ConfigError("--wandb needs the wandb package, which is not installed: pip install 'dpsac[wandb]'")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -11,6 +12,20 @@ from dpsac.envs import max_episode_steps
 
 # Without a time limit on the task, an evaluation episode stops here.
 FALLBACK_MAX_STEPS = 1_000
+# eval.csv, one row per evaluation: dpsac's runs and Stable-Baselines3's (dpsac.sb3) write the same rows
+EVAL_COLUMNS = ["step", "return_mean", "return_std", "returns", "lengths", "wall_time"]
+
+
+def eval_row(step: int, returns: list[float], lengths: list[int], wall_time: float) -> dict[str, Any]:
+    """One eval.csv row; ``wall_time``: seconds of training so far, evaluations left out."""
+    return {
+        "step": step,
+        "return_mean": float(np.mean(returns)),
+        "return_std": float(np.std(returns)),
+        "returns": returns,
+        "lengths": lengths,
+        "wall_time": round(wall_time, 3),
+    }
 
 
 def eval_seed(seed: int) -> int:

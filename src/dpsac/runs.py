@@ -47,7 +47,7 @@ RESUMABLE_CHANGES = frozenset({"total_steps", "device", "threads", "out", "wandb
 def run_dir_for(out: str | os.PathLike[str], cfg: Config) -> Path:
     safe_env = cfg.env.replace("/", "_").replace(":", "_")
     # a label (a sweep's variant) stands in for the algo, so that variants of one algo get their own curves
-    return Path(out) / safe_env / (cfg.label or cfg.algo) / f"seed_{cfg.seed}"
+    return Path(out) / safe_env / cfg.run_label / f"seed_{cfg.seed}"
 
 
 # --- atomic files
@@ -135,9 +135,12 @@ def read_csv(path: Path) -> list[dict[str, str]]:
 # --- provenance
 
 
-def versions() -> dict[str, str | None]:
+def versions(cfg: Config | None = None) -> dict[str, str | None]:
     out: dict[str, str | None] = {"python": platform.python_version()}
-    for pkg in ["dpsac", "jax", "jaxlib", "optax", "numpy", "gymnasium", "mujoco", "safetensors", "tensorboardX"]:
+    pkgs = ["dpsac", "jax", "jaxlib", "optax", "numpy", "gymnasium", "mujoco", "safetensors", "tensorboardX"]
+    if cfg is not None and cfg.impl == "sb3":
+        pkgs += ["stable-baselines3", "torch"]
+    for pkg in pkgs:
         try:
             out[pkg] = importlib.metadata.version(pkg)
         except importlib.metadata.PackageNotFoundError:
@@ -194,7 +197,7 @@ def provenance(cfg: Config, resolved_extra: dict[str, Any]) -> dict[str, Any]:
     return {
         "config": cfg.to_dict(),
         "derived": resolved_extra,
-        "versions": versions(),
+        "versions": versions(cfg),
         "hardware": hardware(),
         "git_commit": git_commit(),
         "command": sys.argv,
@@ -215,8 +218,10 @@ def check_writable(out: Path) -> None:
 
 
 def config_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
+    # a key that an older dpsac did not write yet had its default then
+    defaults = Config().to_dict()
     keys = sorted((set(saved) | set(current)) - RESUMABLE_CHANGES)
-    return [k for k in keys if saved.get(k) != current.get(k)]
+    return [k for k in keys if saved.get(k, defaults.get(k)) != current.get(k, defaults.get(k))]
 
 
 def prepare_run_dir(run_dir: Path, cfg: Config, resume: bool, overwrite: bool) -> bool:

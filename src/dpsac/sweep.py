@@ -25,6 +25,7 @@ import contextlib
 import dataclasses
 import fcntl
 import importlib.util
+import itertools
 import json
 import logging
 import multiprocessing
@@ -46,7 +47,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from dpsac import runs
-from dpsac.config import ALGOS, LABEL_PATTERN, Config, ConfigError, resolve
+from dpsac.config import ALGOS, IMPLS, LABEL_PATTERN, Config, ConfigError, resolve
 from dpsac.envs import make_env
 
 SWEEP_DIR = "_sweep"
@@ -69,6 +70,7 @@ GRID_KEYS: dict[str, str] = {
     "seed": "--seeds",
     "out": "--out",
     "label": "--variants",
+    "impl": "--impls",
     "threads": "--cpus-per-run",
 }
 _TRUE, _FALSE = {"true", "1", "yes", "on"}, {"false", "0", "no", "off"}
@@ -208,6 +210,7 @@ def plan(
     preset: str | None = None,
     overrides: Mapping[str, Any] | None = None,
     variants: Sequence[Variant] = (),
+    impls: Sequence[str] = ("dpsac",),
     cpus_per_run: int = 1,
     population: int = 1,
 ) -> Plan:
@@ -216,7 +219,8 @@ def plan(
     A preset gives the axes not given. With variants each (algo, variant) pair is one label: the variant's
     name when there is one algo, else ``<algo>-<name>``. Every run's configuration without its variant's
     overrides is validated here; a variant's own values are checked when its runs start, so that one bad arm of
-    an ablation fails its runs (recorded) and not the sweep. ``population``: how many seeds of one configuration
+    an ablation fails its runs (recorded) and not the sweep. ``impls``: who trains each configuration (dpsac,
+    or sb3 for Stable-Baselines3's, labelled sb3-<label>). ``population``: how many seeds of one configuration
     a worker trains together (see ``populations``).
     """
     if preset is not None:
@@ -235,6 +239,10 @@ def plan(
         if a not in ALGOS:
             raise ConfigError(f"algo={a!r} is invalid: must be one of {', '.join(ALGOS)}")
     _unique("variants", [v.name for v in variants])
+    _unique("impls", impls)
+    for impl in impls:
+        if impl not in IMPLS:
+            raise ConfigError(f"impl={impl!r} is invalid: must be one of {', '.join(IMPLS)}")
     if not isinstance(cpus_per_run, int) or cpus_per_run < 1:
         raise ConfigError(f"cpus_per_run={cpus_per_run!r} is invalid: must be a positive integer")
     if not isinstance(population, int) or isinstance(population, bool) or population < 1:
@@ -253,11 +261,12 @@ def plan(
         for env in envs:
             for algo in algos:
                 arms: Sequence[Variant | None] = variants or [None]
-                for variant in arms:
+                for variant, impl in itertools.product(arms, impls):
                     label = None
                     if variant is not None:
                         label = variant.name if len(algos) == 1 else f"{algo}-{variant.name}"
-                    cfg = Config(algo=algo, env=env, seed=seed, label=label, **base)  # type: ignore[arg-type]
+                        label = f"sb3-{label}" if impl == "sb3" else label
+                    cfg = Config(algo=algo, env=env, seed=seed, label=label, impl=impl, **base)  # type: ignore[arg-type]
                     resolve(cfg)  # the grid and --set: a bad value here is bad for the whole sweep
                     if variant is not None:
                         cfg = cfg.replace(**variant.overrides)
@@ -323,7 +332,7 @@ def _update_manifest(p: Plan) -> None:
     for cfg in p.configs:
         manifest["runs"][run_name(cfg)] = {
             "env": cfg.env,
-            "label": cfg.label or cfg.algo,
+            "label": cfg.run_label,
             "algo": cfg.algo,
             "seed": cfg.seed,
             "total_steps": cfg.total_steps,

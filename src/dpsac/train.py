@@ -21,6 +21,7 @@ from dpsac import device as devices
 from dpsac import runs
 from dpsac.config import Config, ConfigError, resolve
 from dpsac.envs import EnvFactory, EnvSource, check_spaces, make_env
+from dpsac.evaluate import EVAL_COLUMNS, eval_row
 
 if TYPE_CHECKING:
     from dpsac.agents import Agent
@@ -28,7 +29,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("dpsac")
 
-EVAL_COLUMNS = ["step", "return_mean", "return_std", "returns", "lengths", "wall_time"]
 # Called with each evaluation's row; returning False stops the run (as Stable-Baselines3's callbacks do).
 EvalCallback = Callable[[dict[str, Any]], "bool | None"]
 
@@ -378,15 +378,8 @@ class Trainer:
                 self.cfg.eval_episodes,
                 eval_seed(lane.cfg.seed),
             )
-            lane.last_eval = float(np.mean(returns))
-            row = {
-                "step": self.step,
-                "return_mean": lane.last_eval,
-                "return_std": float(np.std(returns)),
-                "returns": returns,
-                "lengths": lengths,
-                "wall_time": round(self.train_time, 3),
-            }
+            row = eval_row(self.step, returns, lengths, self.train_time)
+            lane.last_eval = row["return_mean"]
             lane.eval_log.append(row)
             lane.tb.add_scalar("eval/return_mean", lane.last_eval, self.step)
             lane.tb.add_scalar("eval/return_std", float(np.std(returns)), self.step)
@@ -638,6 +631,11 @@ def train_population(
     resuming = [
         runs.prepare_run_dir(d, c, resume=resume, overwrite=overwrite) for c, d in zip(cfgs, run_dirs, strict=True)
     ]
+    if cfgs[0].impl == "sb3" and any(resuming):
+        raise ConfigError(
+            f"cannot resume {str(run_dirs[resuming.index(True)])!r}: an impl=sb3 run keeps no checkpoint; "
+            "start it again with --overwrite"
+        )
     if len(set(resuming)) > 1:
         fresh = [c.seed for c, r in zip(cfgs, resuming, strict=True) if not r]
         raise ConfigError(
@@ -670,6 +668,12 @@ def train_population(
             if len(seeds) > 1:
                 derived["population"] = seeds  # trained together, in one process
             runs.atomic_write_json(run_dir / "config.json", runs.provenance(c, derived))
+    if cfgs[0].impl == "sb3":
+        from dpsac.sb3 import train_sb3
+
+        for c, run_dir in zip(cfgs, run_dirs, strict=True):  # SB3 trains one seed at a time
+            train_sb3(c, run_dir)
+        return run_dirs
     with jax.default_device(dev):
         trainer = Trainer(cfgs, run_dirs, resume=resuming[0], progress=progress, env=env, callbacks=callbacks)
         with _deferred_signals(trainer):
