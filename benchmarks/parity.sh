@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The parity check, one command: dpsac's SAC and TD3 beside Stable-Baselines3's at the same settings (Table 1),
+# each evaluated by dpsac's protocol, one run per core, task after task; then the report and the parity table.
+#   bash benchmarks/parity.sh [OUT]        runs under OUT (default: ~/dpsac-parity), results in $OUT/report
+# Rerun the same command to go on after an interruption: finished runs are skipped, dpsac's resume from their
+# checkpoints, SB3's start again (they keep no checkpoint). Settings, by environment variable:
+#   TASKS (Hopper-v5 Walker2d-v5), SEEDS (0 1 2 3 4), STEPS (100000), WORKERS (one per core),
+#   BUDGETS (50000 100000: the steps the parity table reads), DPSAC (the dpsac command, default: .venv's).
+# Needs the [bench] extra: pip install -e '.[dev,bench]' (torch's CPU build: pip install torch==2.13.0 first).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${1:-$HOME/dpsac-parity}
+TASKS=${TASKS:-Hopper-v5 Walker2d-v5}
+SEEDS=${SEEDS:-0 1 2 3 4}
+STEPS=${STEPS:-100000}
+BUDGETS=${BUDGETS:-50000 100000}
+DPSAC=${DPSAC:-.venv/bin/dpsac}
+PYTHON=$(dirname "$DPSAC")/python
+# JAX's compilation cache stays out of the working directory
+export DPSAC_CACHE_DIR="${DPSAC_CACHE_DIR:-$OUT/.cache}"
+workers=()
+[ -n "${WORKERS:-}" ] && workers=(--workers "$WORKERS")
+for task in $TASKS; do
+  # shellcheck disable=SC2086  # TASKS and SEEDS are lists
+  rc=0
+  "$DPSAC" sweep --algos sac td3 --impls dpsac sb3 --envs "$task" --seeds $SEEDS --out "$OUT" "${workers[@]}" \
+    --set total_steps="$STEPS" --set checkpoint_every=10000 || rc=$?
+  [ "$rc" != 130 ] || exit 130  # interrupted: the same command goes on
+  [ "$rc" = 0 ] || echo "parity: some runs of $task failed; see: $DPSAC sweep --status $OUT" >&2
+done
+"$DPSAC" report "$OUT" --out "$OUT/report" --budgets $BUDGETS
+"$PYTHON" benchmarks/parity.py "$OUT" --budgets $BUDGETS --out "$OUT/report/parity.md"
