@@ -1,0 +1,272 @@
+"""One update of dpsac's SAC and TD3 against Stable-Baselines3's, from the same state, to float32 rounding.
+
+The same initial weights (ours, copied into SB3's modules), the same minibatch (SB3's replay buffer's
+``sample`` returns it) and the same Gaussian noise (ours, drawn from our update's keys as the update draws
+it) go through SB3's ``train()`` and our ``update``. The noise enters SB3 through the narrowest seam: for
+the duration of its ``train()`` call, ``torch.distributions.Normal.rsample`` (SAC's only draw: first the
+actions at s, then at s') and ``torch.Tensor.normal_`` (TD3's target smoothing noise) return the given
+noise instead of drawing. Compared: the losses, each optimiser's first moment (Adam's exp_avg / mu, which
+after one step is (1 - beta1) times the gradient: the gradients themselves, as each optimiser received
+them) and every updated parameter, the targets included.
+
+Two formula differences are known and accounted for, not hidden (docs/parity.md):
+- SB3's SAC critic loss has a factor 0.5: its loss and critic gradients are half of ours. Adam is invariant
+  to that scale except through its epsilon, so SB3's critic optimiser gets epsilon / 2 here, which makes its
+  step exactly ours (m / (sqrt(v) + eps) with g/2 and eps/2 equals it with g and eps).
+- SB3's tanh correction is log(1 - tanh(u)^2 + 1e-6), ours the exact form: they differ by about 1e-6
+  relative where |u| is small (as here, at initialisation), which is inside the tolerances.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+import torch as th
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.type_aliases import ReplayBufferSamples
+
+from dpsac import Config
+from dpsac.agents import make_agent
+from dpsac.config import resolve
+from dpsac.envs import make_env
+from dpsac.sb3 import sb3_model
+
+B = 64  # minibatch
+HIDDEN = (64, 64)
+
+
+def _linears(module: Any) -> list[Any]:
+    return [m for m in module.modules() if isinstance(m, th.nn.Linear)]
+
+
+def _set(linear: Any, w: np.ndarray, b: np.ndarray) -> None:
+    """Our layer (w [in, out], b [out]) into a torch Linear (weight [out, in])."""
+    with th.no_grad():
+        linear.weight.copy_(th.from_numpy(np.ascontiguousarray(w.T)))
+        linear.bias.copy_(th.from_numpy(np.array(b)))
+
+
+def _load_mlp(linears: list[Any], mlp: Any, member: int) -> None:
+    assert len(linears) == len(mlp)
+    for lin, layer in zip(linears, mlp, strict=True):
+        _set(lin, np.asarray(layer["w"][member]), np.asarray(layer["b"][member]))
+
+
+def _load_critic(critic: Any, ours: Any) -> None:
+    for i, q in enumerate(critic.q_networks):  # q_networks[0] is Q_1: TD3's actor is trained through it
+        _load_mlp(_linears(q), ours, i)
+
+
+def _mlp_of(linears: list[Any]) -> list[tuple[np.ndarray, np.ndarray]]:
+    return [(lin.weight.detach().numpy().T, lin.bias.detach().numpy()) for lin in linears]
+
+
+def _assert_mlp(theirs: list[tuple[np.ndarray, np.ndarray]], ours: Any, member: int, what: str, atol: float) -> None:
+    for n, ((w, b), layer) in enumerate(zip(theirs, ours, strict=True)):
+        np.testing.assert_allclose(np.asarray(layer["w"][member]), w, rtol=0, atol=atol, err_msg=f"{what} layer {n} w")
+        np.testing.assert_allclose(np.asarray(layer["b"][member]), b, rtol=0, atol=atol, err_msg=f"{what} layer {n} b")
+
+
+def _assert_close_rel(ours: np.ndarray, theirs: np.ndarray, what: str, rel: float = 1e-4) -> None:
+    """Equal up to ``rel`` of the array's largest entry (float32 sums in another order)."""
+    scale = float(np.max(np.abs(theirs)))
+    assert scale > 0, f"{what} is all zero: nothing was compared"
+    err = float(np.max(np.abs(ours - theirs)))
+    assert err <= rel * scale, f"{what}: max difference {err:.3g} against a scale of {scale:.3g}"
+
+
+def _adam_mu(opt_state: Any) -> Any:
+    """optax.adam's first moment (its ScaleByAdamState.mu) in our parameters' tree."""
+    (adam, *_) = opt_state
+    return adam.mu
+
+
+def _torch_moments(optimizer: Any, linears: list[Any]) -> list[tuple[np.ndarray, np.ndarray]]:
+    state = optimizer.state
+    return [(state[lin.weight]["exp_avg"].numpy().T, state[lin.bias]["exp_avg"].numpy()) for lin in linears]
+
+
+@contextlib.contextmanager
+def _given_noise(rsample: list[np.ndarray] = (), normal_: list[np.ndarray] = ()) -> Iterator[None]:  # type: ignore[assignment]
+    """SB3's draws replaced by the given standard-normal noise, in call order; every one must be used."""
+    rs, nm = list(rsample), list(normal_)
+
+    def fake_rsample(self: Any, sample_shape: Any = ()) -> Any:
+        eps = th.from_numpy(rs.pop(0))
+        assert eps.shape == self.loc.shape
+        return self.loc + self.scale * eps
+
+    def fake_normal_(self: Any, mean: float = 0.0, std: float = 1.0, **_: Any) -> Any:
+        eps = th.from_numpy(nm.pop(0))
+        assert eps.shape == self.shape
+        with th.no_grad():
+            return self.copy_(mean + std * eps)
+
+    mp = pytest.MonkeyPatch()
+    mp.setattr(th.distributions.Normal, "rsample", fake_rsample)
+    mp.setattr(th.Tensor, "normal_", fake_normal_)
+    try:
+        yield
+    finally:
+        mp.undo()
+    assert not rs and not nm, "SB3 drew fewer samples than it was given"
+
+
+def _batch(obs_dim: int, act_dim: int, seed: int) -> dict[str, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    return {
+        "obs": rng.normal(size=(B, obs_dim)).astype(np.float32),
+        "act": rng.uniform(-1, 1, size=(B, act_dim)).astype(np.float32),
+        "rew": rng.normal(size=B).astype(np.float32),
+        "next_obs": rng.normal(size=(B, obs_dim)).astype(np.float32),
+        "terminated": (rng.uniform(size=B) < 0.2).astype(np.float32),  # some transitions do not bootstrap
+    }
+
+
+def _feed(model: Any, batches: list[dict[str, np.ndarray]]) -> None:
+    """SB3's replay buffer hands out these minibatches, in order."""
+    queue = list(batches)
+
+    def sample(batch_size: int, env: Any = None) -> ReplayBufferSamples:
+        b = queue.pop(0)
+        assert batch_size == len(b["rew"])
+        t = {k: th.from_numpy(v) for k, v in b.items()}
+        return ReplayBufferSamples(t["obs"], t["act"], t["next_obs"], t["terminated"][:, None], t["rew"][:, None])
+
+    model.replay_buffer.sample = sample
+    model.set_logger(Logger(folder=None, output_formats=[]))
+
+
+def _setup(algo: str) -> tuple[Config, Any, Any, Any, Any]:
+    th.manual_seed(0)
+    cfg = resolve(Config(algo=algo, impl="sb3", env="Hopper-v5", hidden=HIDDEN, batch_size=B))  # type: ignore[arg-type]
+    env, spaces = make_env(cfg.env, 0)
+    ours_cfg = cfg.replace(impl="dpsac")
+    agent = make_agent(ours_cfg, spaces)
+    state = agent.init(jax.random.PRNGKey(3))
+    model = sb3_model(cfg, env)
+    return cfg, spaces, agent, state, model
+
+
+def test_sac_one_update_matches_stable_baselines3() -> None:
+    cfg, sp, agent, state, model = _setup("sac")
+    a = sp.act_dim
+    pol = state.policy
+    _load_mlp(_linears(model.actor.latent_pi), pol[:-1], 0)
+    w, b = np.asarray(pol[-1]["w"][0]), np.asarray(pol[-1]["b"][0])  # one head [mean | log_std]
+    _set(model.actor.mu, w[:, :a], b[:a])
+    _set(model.actor.log_std, w[:, a:], b[a:])
+    _load_critic(model.critic, state.critic)
+    _load_critic(model.critic_target, state.critic_targ)
+    assert abs(float(model.log_ent_coef.detach()) - float(state.log_alpha[0])) < 1e-7  # the same initial alpha, 0.2
+    model.critic.optimizer.param_groups[0]["eps"] /= 2  # SB3's factor 0.5 on the critic loss (module docstring)
+
+    batch = _batch(sp.obs_dim, a, seed=1)
+    # our update's draws, as it makes them: split(key, 3) -> (carry, next actions at s', actions at s)
+    _, k_next, k_pi = jax.random.split(state.key, 3)
+    eps_next = np.asarray(jax.random.normal(k_next, (1, B, a)))[0]
+    eps_pi = np.asarray(jax.random.normal(k_pi, (1, B, a)))[0]
+
+    new, metrics = jax.jit(agent.update)(state, {k: jnp.asarray(v) for k, v in batch.items()})
+    _feed(model, [batch])
+    with _given_noise(rsample=[eps_pi, eps_next]):  # SB3 samples at s first, then at s'
+        model.train(gradient_steps=1, batch_size=B)
+    logged = model.logger.name_to_value
+
+    np.testing.assert_allclose(float(metrics["critic_loss"]), 2 * logged["train/critic_loss"], rtol=1e-5)
+    np.testing.assert_allclose(float(metrics["policy_loss"]), logged["train/actor_loss"], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(float(metrics["alpha_loss"]), logged["train/ent_coef_loss"], rtol=1e-4, atol=1e-5)
+
+    # the gradients each optimiser received, as (1 - beta1) g: the critic's are twice SB3's
+    critic_lin = [_linears(q) for q in model.critic.q_networks]
+    for i, lins in enumerate(critic_lin):
+        for n, ((mw, mb), layer) in enumerate(
+            zip(_torch_moments(model.critic.optimizer, lins), _adam_mu(new.critic_opt), strict=True)
+        ):
+            _assert_close_rel(np.asarray(layer["w"][i]), 2 * mw, f"critic {i} layer {n} gradient (w)")
+            _assert_close_rel(np.asarray(layer["b"][i]), 2 * mb, f"critic {i} layer {n} gradient (b)")
+    actor_lin = [*_linears(model.actor.latent_pi)]
+    mu = _adam_mu(new.policy_opt)
+    for n, ((mw, mb), layer) in enumerate(zip(_torch_moments(model.actor.optimizer, actor_lin), mu[:-1], strict=True)):
+        _assert_close_rel(np.asarray(layer["w"][0]), mw, f"policy layer {n} gradient (w)")
+        _assert_close_rel(np.asarray(layer["b"][0]), mb, f"policy layer {n} gradient (b)")
+    (hw, hb), (sw, sb) = _torch_moments(model.actor.optimizer, [model.actor.mu, model.actor.log_std])
+    _assert_close_rel(np.asarray(mu[-1]["w"][0]), np.concatenate([hw, sw], axis=1), "policy head gradient (w)")
+    _assert_close_rel(np.asarray(mu[-1]["b"][0]), np.concatenate([hb, sb]), "policy head gradient (b)")
+    alpha_mu = model.ent_coef_optimizer.state[model.log_ent_coef]["exp_avg"].numpy()
+    _assert_close_rel(np.asarray(_adam_mu(new.alpha_opt)), alpha_mu, "temperature gradient")
+
+    # every updated parameter; Adam's first step moves each by about lr, so 1e-6 is 0.3% of a step
+    atol = 1e-6
+    moved = float(np.max(np.abs(np.asarray(new.critic[0]["w"]) - np.asarray(state.critic[0]["w"]))))
+    assert moved > 0.5 * cfg.critic_lr, "the update did not move the critic: nothing was compared"
+    for i, lins in enumerate(critic_lin):
+        _assert_mlp(_mlp_of(lins), new.critic, i, f"critic {i}", atol)
+        _assert_mlp(_mlp_of([*_linears(model.critic_target.q_networks[i])]), new.critic_targ, i, f"target {i}", atol)
+    _assert_mlp(_mlp_of(actor_lin), new.policy[:-1], 0, "policy", atol)
+    (hw, hb), (sw, sb) = _mlp_of([model.actor.mu, model.actor.log_std])
+    np.testing.assert_allclose(np.asarray(new.policy[-1]["w"][0]), np.concatenate([hw, sw], axis=1), atol=atol)
+    np.testing.assert_allclose(np.asarray(new.policy[-1]["b"][0]), np.concatenate([hb, sb]), atol=atol)
+    np.testing.assert_allclose(float(new.log_alpha[0]), float(model.log_ent_coef.detach()), atol=1e-7)
+
+
+def test_td3_two_updates_match_stable_baselines3() -> None:
+    """Two updates: the first trains the critics alone, the second (policy_delay = 2) the actor and targets too."""
+    cfg, sp, agent, state, model = _setup("td3")
+    a = sp.act_dim
+    for lins, ours in ((_linears(model.actor.mu), state.actor), (_linears(model.actor_target.mu), state.actor_targ)):
+        _load_mlp(lins, ours, 0)
+    _load_critic(model.critic, state.critic)
+    _load_critic(model.critic_target, state.critic_targ)
+
+    batches = [_batch(sp.obs_dim, a, seed=s) for s in (1, 2)]
+    update = jax.jit(agent.update)
+    noises, all_metrics, s = [], [], state
+    for batch in batches:
+        _, k_noise = jax.random.split(s.key)  # our update's draw: split(key) -> (carry, smoothing noise)
+        noises.append(np.asarray(jax.random.normal(k_noise, (B, a))))
+        s, m = update(s, {k: jnp.asarray(v) for k, v in batch.items()})
+        all_metrics.append(m)
+    _feed(model, batches)
+    critic_losses, actor_losses = [], []
+    for noise in noises:  # one train() call per update, to read each update's losses
+        with _given_noise(normal_=[noise]):
+            model.train(gradient_steps=1, batch_size=B)
+        critic_losses.append(model.logger.name_to_value["train/critic_loss"])
+        actor_losses.append(model.logger.name_to_value.get("train/actor_loss"))
+        model.logger.name_to_value.clear()
+
+    for m, c in zip(all_metrics, critic_losses, strict=True):
+        np.testing.assert_allclose(float(m["critic_loss"]), c, rtol=1e-5)
+    assert np.isnan(float(all_metrics[0]["policy_loss"])) and actor_losses[0] is None  # no actor step at first
+    np.testing.assert_allclose(float(all_metrics[1]["policy_loss"]), actor_losses[1], rtol=1e-5)
+
+    critic_lin = [_linears(q) for q in model.critic.q_networks]
+    for i, lins in enumerate(critic_lin):
+        for n, ((mw, mb), layer) in enumerate(
+            zip(_torch_moments(model.critic.optimizer, lins), _adam_mu(s.critic_opt), strict=True)
+        ):
+            _assert_close_rel(np.asarray(layer["w"][i]), mw, f"critic {i} layer {n} first moment (w)")
+            _assert_close_rel(np.asarray(layer["b"][i]), mb, f"critic {i} layer {n} first moment (b)")
+    actor_lin = _linears(model.actor.mu)
+    for n, ((mw, mb), layer) in enumerate(
+        zip(_torch_moments(model.actor.optimizer, actor_lin), _adam_mu(s.actor_opt), strict=True)
+    ):
+        _assert_close_rel(np.asarray(layer["w"][0]), mw, f"actor layer {n} gradient (w)")
+        _assert_close_rel(np.asarray(layer["b"][0]), mb, f"actor layer {n} gradient (b)")
+
+    atol = 2e-6  # two Adam steps
+    moved = float(np.max(np.abs(np.asarray(s.actor[0]["w"]) - np.asarray(state.actor[0]["w"]))))
+    assert moved > 0.5 * cfg.actor_lr, "the actor did not move: nothing was compared"
+    assert not np.allclose(np.asarray(s.critic_targ[0]["w"]), np.asarray(state.critic_targ[0]["w"]))
+    for i, lins in enumerate(critic_lin):
+        _assert_mlp(_mlp_of(lins), s.critic, i, f"critic {i}", atol)
+        _assert_mlp(_mlp_of(_linears(model.critic_target.q_networks[i])), s.critic_targ, i, f"target {i}", atol)
+    _assert_mlp(_mlp_of(actor_lin), s.actor, 0, "actor", atol)
+    _assert_mlp(_mlp_of(_linears(model.actor_target.mu)), s.actor_targ, 0, "actor target", atol)
