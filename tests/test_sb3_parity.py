@@ -21,8 +21,10 @@ from __future__ import annotations
 
 import contextlib
 from collections.abc import Iterator
+from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,11 +33,12 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from dpsac import Config
+from dpsac import Config, runs, train
 from dpsac.agents import make_agent
 from dpsac.config import resolve
 from dpsac.envs import make_env
 from dpsac.sb3 import sb3_model
+from dpsac.train import episode_seed
 
 B = 64  # minibatch
 HIDDEN = (64, 64)
@@ -48,7 +51,7 @@ def _linears(module: Any) -> list[Any]:
 def _set(linear: Any, w: np.ndarray, b: np.ndarray) -> None:
     """Our layer (w [in, out], b [out]) into a torch Linear (weight [out, in])."""
     with th.no_grad():
-        linear.weight.copy_(th.from_numpy(np.ascontiguousarray(w.T)))
+        linear.weight.copy_(th.from_numpy(np.array(w.T)))
         linear.bias.copy_(th.from_numpy(np.array(b)))
 
 
@@ -270,3 +273,147 @@ def test_td3_two_updates_match_stable_baselines3() -> None:
         _assert_mlp(_mlp_of(_linears(model.critic_target.q_networks[i])), s.critic_targ, i, f"target {i}", atol)
     _assert_mlp(_mlp_of(actor_lin), s.actor, 0, "actor", atol)
     _assert_mlp(_mlp_of(_linears(model.actor_target.mu)), s.actor_targ, 0, "actor target", atol)
+
+
+# --- the loop around the update, against SB3's (docs/parity.md, "the audit")
+
+
+def test_settings_map_one_to_one() -> None:
+    """Each of Table 1's settings reaches SB3 as the value dpsac uses (the mapping of dpsac.sb3.sb3_model)."""
+    from stable_baselines3.sac import policies as sac_policies
+
+    from dpsac import nets
+
+    for algo in ("sac", "td3"):
+        cfg = resolve(Config(algo=algo, impl="sb3", env="Hopper-v5"))
+        env, sp = make_env(cfg.env, 0)
+        model = sb3_model(cfg, env)
+        assert (model.learning_starts, model.batch_size, model.tau, model.gamma) == (1_000, 256, 0.005, 0.99)
+        assert (model.train_freq.frequency, model.gradient_steps, model.buffer_size) == (1, 1, 1_000_000)
+        actor = model.actor.latent_pi if algo == "sac" else model.actor.mu
+        widths = [lin.out_features for lin in _linears(actor)]
+        assert widths[:2] == [256, 256] and [lin.out_features for lin in _linears(model.critic.qf0)] == [256, 256, 1]
+        assert len(model.critic.q_networks) == 2 and len(model.critic_target.q_networks) == 2  # twin critics
+        for opt in (model.actor.optimizer, model.critic.optimizer):
+            assert isinstance(opt, th.optim.Adam)
+            assert opt.defaults["lr"] == 3e-4 and opt.defaults["eps"] == 1e-8  # optax.adam's epsilon
+            assert opt.defaults["betas"] == (0.9, 0.999)
+        if algo == "sac":
+            assert model.target_entropy == -sp.act_dim
+            np.testing.assert_allclose(float(model.log_ent_coef.detach().exp()), 0.2, rtol=1e-6)
+            assert model.ent_coef_optimizer.defaults["lr"] == 3e-4
+            assert model.target_update_interval == 1
+            # the same log-std bounds; SB3's tanh correction adds 1e-6 inside its log (ours is exact)
+            assert (sac_policies.LOG_STD_MIN, sac_policies.LOG_STD_MAX) == (nets.LOG_STD_MIN, nets.LOG_STD_MAX)
+            assert model.actor.action_dist.epsilon == 1e-6
+        else:
+            assert (model.policy_delay, model.target_policy_noise, model.target_noise_clip) == (2, 0.2, 0.5)
+            np.testing.assert_allclose(model.action_noise._sigma, np.full(sp.act_dim, 0.1))
+            assert isinstance(model.actor.mu[-1], th.nn.Tanh)  # a tanh-bounded deterministic actor, as ours
+
+
+def test_sb3_initialises_every_layer_as_ours() -> None:
+    """PyTorch's default Linear init, U(+-1/sqrt(fan_in)) for weights and biases, output heads included: the
+    distribution nets.init_mlp draws from (its own test checks ours the same way)."""
+    for algo in ("sac", "td3"):
+        _, _, _, _, model = _setup(algo)
+        for lin in _linears(model.actor) + _linears(model.critic):
+            bound = 1.0 / np.sqrt(lin.in_features)
+            v = np.concatenate([lin.weight.detach().numpy().ravel(), lin.bias.detach().numpy().ravel()])
+            assert np.max(np.abs(v)) <= bound and v.max() > 0.8 * bound and v.min() < -0.8 * bound
+            np.testing.assert_allclose(v.std(), bound / np.sqrt(3.0), rtol=8.0 / np.sqrt(v.size))
+
+
+class _Recorder(gym.Wrapper):
+    """The task's own record of every step and reset seed: what a buffer should hold."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.steps: list[dict[str, Any]] = []
+        self.reset_seeds: list[int | None] = []
+        self.obs: np.ndarray | None = None
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> Any:
+        self.reset_seeds.append(seed)
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.obs = obs
+        return obs, info
+
+    def step(self, action: Any) -> Any:
+        obs, rew, terminated, truncated, info = self.env.step(action)
+        self.steps.append(
+            dict(obs=self.obs, act=np.array(action), rew=rew, next_obs=obs, terminated=terminated, truncated=truncated)
+        )
+        self.obs = obs
+        return obs, rew, terminated, truncated, info
+
+
+def _short_hopper() -> _Recorder:
+    # 15-step episodes, and a narrow healthy angle: both truncations and terminations within 60 steps
+    return _Recorder(gym.make("Hopper-v5", max_episode_steps=15, healthy_angle_range=(-0.1, 0.1)))
+
+
+def _assert_buffer_is_the_record(rec: _Recorder, buf: dict[str, np.ndarray], n: int) -> None:
+    steps = rec.steps[:n]
+    assert {s["terminated"] for s in steps} == {True, False} and any(s["truncated"] for s in steps)
+    for f in ("obs", "act", "next_obs"):  # on termination and truncation alike, next_obs is the final one
+        np.testing.assert_allclose(buf[f][:n], np.array([s[f] for s in steps], np.float32), rtol=1e-6, err_msg=f)
+    np.testing.assert_allclose(buf["rew"][:n], [s["rew"] for s in steps], rtol=1e-6)
+    # termination only: a time-limit truncation is stored as 0 and bootstraps
+    np.testing.assert_array_equal(buf["terminated"][:n], [float(s["terminated"]) for s in steps])
+
+
+def test_both_loops_store_terminations_and_truncations_alike(tmp_path: Path) -> None:
+    n = 60
+    cfg = Config(
+        algo="sac", env="Hopper-v5", out=str(tmp_path), total_steps=n, exploration_steps=n, eval_every=n,
+        eval_episodes=1, checkpoint_every=n, hidden=(16, 16), batch_size=16,
+    )  # fmt: skip
+    made: list[_Recorder] = []
+
+    def factory() -> _Recorder:
+        made.append(_short_hopper())
+        return made[-1]
+
+    run_dir = train(cfg, env=factory, progress=False)
+    arrays, _ = runs.load_checkpoint(run_dir)
+    ours = next(r for r in made if r.reset_seeds[:1] == [episode_seed(cfg.seed, 0)])  # the training task
+    _assert_buffer_is_the_record(ours, {k.removeprefix("buffer."): v for k, v in arrays.items()}, n)
+
+    rec = _short_hopper()
+    model = sb3_model(resolve(cfg.replace(impl="sb3")), rec)
+    model.learn(total_timesteps=n)
+    rb = model.replay_buffer
+    theirs = {
+        "obs": rb.observations[:n, 0],
+        "act": rb.actions[:n, 0],
+        "rew": rb.rewards[:n, 0],
+        "next_obs": rb.next_observations[:n, 0],
+        "terminated": rb.dones[:n, 0] * (1 - rb.timeouts[:n, 0]),  # what SB3's sample() hands its update
+    }
+    _assert_buffer_is_the_record(rec, theirs, n)
+
+
+def test_first_update_comes_one_step_earlier_than_sb3s(tmp_path: Path) -> None:
+    """After N random steps we update at once and act with the updated policy; SB3 acts once more with its
+    untrained policy and updates after step N + 1: one update fewer (kept on purpose, docs/parity.md)."""
+    n, total = 40, 50
+    cfg = Config(
+        algo="sac", env="Hopper-v5", out=str(tmp_path), total_steps=total, exploration_steps=n, eval_every=total,
+        eval_episodes=1, log_every=total, checkpoint_every=total, hidden=(16, 16), batch_size=16,
+    )  # fmt: skip
+    run_dir = train(cfg, progress=False)
+    ours = sum(int(row["updates"]) for row in runs.read_csv(run_dir / "progress.csv"))
+    env, _ = make_env(cfg.env, 0)
+    model = sb3_model(resolve(cfg.replace(impl="sb3")), env)
+    calls: list[int] = []
+    sb3_train = model.train
+
+    def counting_train(gradient_steps: int, batch_size: int) -> None:
+        calls.append(int(model.num_timesteps))
+        sb3_train(gradient_steps=gradient_steps, batch_size=batch_size)
+
+    model.train = counting_train
+    model.learn(total_timesteps=total)
+    assert ours == total - n + 1 == 11
+    assert calls == list(range(n + 1, total + 1))  # SB3: after steps 41..50
