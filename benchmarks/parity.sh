@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The parity check, one command: dpsac's SAC and TD3 beside Stable-Baselines3's at the same settings (Table 1),
-# each evaluated by dpsac's protocol, one run per core, task after task; then the report and the parity table.
+# each evaluated by dpsac's protocol, one run per core, task after task; then the report, with compare.md: each
+# dpsac agent against SB3's on each task at each budget (the difference of the means with its bootstrap interval).
 #   bash benchmarks/parity.sh [OUT]        runs under OUT (default: ~/dpsac-parity), results in $OUT/report
 # Rerun the same command to go on after an interruption: finished runs are skipped, dpsac's resume from their
 # checkpoints, SB3's start again (they keep no checkpoint). Settings, by environment variable:
@@ -15,7 +16,6 @@ SEEDS=${SEEDS:-0 1 2 3 4}
 STEPS=${STEPS:-100000}
 BUDGETS=${BUDGETS:-50000 100000}
 DPSAC=${DPSAC:-.venv/bin/dpsac}
-PYTHON=$(dirname "$DPSAC")/python
 # JAX's compilation cache stays out of the working directory
 export DPSAC_CACHE_DIR="${DPSAC_CACHE_DIR:-$OUT/.cache}"
 workers=()
@@ -28,5 +28,5 @@ for task in $TASKS; do
   [ "$rc" != 130 ] || exit 130  # interrupted: the same command goes on
   [ "$rc" = 0 ] || echo "parity: some runs of $task failed; see: $DPSAC sweep --status $OUT" >&2
 done
-"$DPSAC" report "$OUT" --out "$OUT/report" --budgets $BUDGETS
-"$PYTHON" benchmarks/parity.py "$OUT" --budgets $BUDGETS --out "$OUT/report/parity.md"
+# shellcheck disable=SC2086
+"$DPSAC" report "$OUT" --out "$OUT/report" --budgets $BUDGETS --compare sac:sb3-sac td3:sb3-td3

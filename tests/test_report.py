@@ -207,3 +207,50 @@ def test_report_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
     (tmp_path / "empty").mkdir()
     assert main(["report", str(tmp_path / "empty"), "--out", str(out)]) == 2
     assert "holds no run directories" in capsys.readouterr().err
+
+
+def test_compare_pairs_by_hand(tmp_path: Path) -> None:
+    """compare.md / summary.json: means, S.D., IQMs and the difference's interval, against numpy by hand."""
+    root = tmp_path / "runs"
+    a_vals = [100.0, 200.0, 300.0, 400.0, 1000.0]  # IQM: mean of the middle three, 300
+    b_vals = [110.0, 190.0, 310.0, 390.0, 500.0]
+    far = [5000.0 + 10 * s for s in range(5)]  # far ahead of b: its interval excludes 0
+    for seed, (a, b, f) in enumerate(zip(a_vals, b_vals, far, strict=True)):
+        write_run(root, "Hopper-v5", "sac", seed, [(50_000, a), (100_000, a)], total=100_000)
+        write_run(root, "Hopper-v5", "sb3-sac", seed, [(50_000, b), (100_000, b)], total=100_000, algo="sac")
+        write_run(root, "Hopper-v5", "far", seed, [(50_000, f)], step=50_000, total=100_000, algo="sac")
+    out = tmp_path / "report"
+    code = main([
+        "report", str(root), "--out", str(out), "--budgets", "50000", "100000",
+        "--compare", "sac:sb3-sac", "far:sb3-sac", "--bootstrap-reps", "500",
+    ])  # fmt: skip
+    assert code == 0
+    summary = json.loads((out / "summary.json").read_text())
+    by = {(c["a"], c["budget"]): c for c in summary["comparisons"]}
+    assert set(by) == {("sac", 50_000), ("sac", 100_000), ("far", 50_000)}  # far never reached 100k: a note says
+    assert any("far:sb3-sac" in n and "100k" in n for n in summary["compare_notes"])
+    c = by[("sac", 100_000)]
+    assert c["a_stat"]["mean"] == pytest.approx(400.0) and c["b_stat"]["mean"] == pytest.approx(300.0)
+    assert c["a_stat"]["sd"] == pytest.approx(353.5533906)
+    assert c["a_iqm"]["point"] == pytest.approx(300.0) and c["b_iqm"]["point"] == pytest.approx(296.6666667)
+    assert c["iqm_ratio"] == pytest.approx(300.0 / 296.6666667)
+    d = c["mean_difference"]
+    assert d["point"] == pytest.approx(100.0) and d["low"] < 0 < d["high"]
+    assert c["verdict"] == "no difference shown"
+    # the interval is a percentile bootstrap of A's and B's seeds resampled apart: bounded by the extremes
+    assert min(a_vals) - max(b_vals) <= d["low"] and d["high"] <= max(a_vals) - min(b_vals)
+    f = by[("far", 50_000)]
+    assert f["mean_difference"]["low"] > 0 and f["verdict"] == "far ahead"
+    text = (out / "compare.md").read_text()
+    assert "| Hopper-v5 | 100k | SAC | SB3 SAC | 400 ± 354 (n=5) | 300 ± 155 (n=5) |" in text
+    assert "no difference shown" in text and "far ahead" in text
+
+
+def test_compare_refuses_a_malformed_pair(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = tmp_path / "runs"
+    write_run(root, "Hopper-v5", "sac", 0, [(5_000, 1.0)])
+    for bad in ("sac", "sac:", "sac:sac"):
+        assert main(["report", str(root), "--out", str(tmp_path / "r"), "--compare", bad]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and repr(bad) in err[0] and "A:B" in err[0]
+    assert not (tmp_path / "r").exists()

@@ -280,6 +280,14 @@ def _add_report_parser(sub: Any) -> None:
             help=f"{kind} return of a task for the normalised scores, by id or name (Hopper-v5=... or "
             f"Hopper=...); repeatable (default: {default} returns for Ant, HalfCheetah, Hopper, Walker2d)",
         )
+    rp.add_argument(
+        "--compare",
+        nargs="+",
+        default=[],
+        metavar="A:B",
+        help="label pairs to compare on each task at each budget, into compare.md: means, IQMs, the difference "
+        "A - B with its 95%% stratified-bootstrap interval, IQM(A) / IQM(B); e.g. sac:sb3-sac dpsac:sac",
+    )
     rp.add_argument("--seed", type=int, default=0, help="seed of the bootstraps (default: 0)")
 
 
@@ -428,6 +436,7 @@ def cmd_sweep(ns: argparse.Namespace) -> int:
 
 def cmd_report(ns: argparse.Namespace) -> int:
     from dpsac.report import ReportOptions, make_report, parse_scores
+    from dpsac.report.compare import parse_pairs
 
     options = ReportOptions(
         bootstrap_band=ns.bootstrap_band,
@@ -436,9 +445,10 @@ def cmd_report(ns: argparse.Namespace) -> int:
         random_scores=parse_scores("random", ns.random_scores),
         reference_scores=parse_scores("reference", ns.reference_scores),
         seed=ns.seed,
+        compare=tuple(parse_pairs(ns.compare)),
     )
     summary = make_report(ns.runs, ns.out, options)
-    for note in summary["notes"] + summary["aggregate_notes"]:
+    for note in summary["notes"] + summary["aggregate_notes"] + summary["compare_notes"]:
         print(f"note: {note}", file=sys.stderr)
     print(f"{ns.out}: " + ", ".join(summary["files"]))
     return 0

@@ -7,6 +7,7 @@ can be made anywhere the run directories are. It writes:
   table.md, table.tex           Table 2: both readings of max evaluation reward, final return, fixed budgets
   aggregate.md, aggregate.png/.pdf   rliable: IQM, median, mean, optimality gap, probability of improvement,
                                 performance profiles, on normalised scores
+  compare.md                    with --compare A:B: A against B on each task at each budget (report/compare.py)
   summary.json                  every number of the tables and curves, for other tools
 
 Unfinished, missing or unequal runs are never averaged silently: each is listed in the notes of table.md.
@@ -24,6 +25,7 @@ from typing import Any
 
 from dpsac.config import ConfigError
 from dpsac.report.aggregate import aggregate
+from dpsac.report.compare import compare, compare_markdown
 from dpsac.report.figures import plot_aggregate, plot_curves
 from dpsac.report.load import RunData, load_runs, read_provenance
 from dpsac.report.stats import Group, bootstrap_band, display, make_groups, missing_seed_notes
@@ -40,6 +42,7 @@ class ReportOptions:
     random_scores: Mapping[str, float] = field(default_factory=dict)  # by task id or name
     reference_scores: Mapping[str, float] = field(default_factory=dict)
     seed: int = 0  # of the bootstraps, so that a report is reproducible
+    compare: tuple[tuple[str, str], ...] = ()  # (A, B) label pairs for compare.md
 
     def validate(self) -> None:
         if not isinstance(self.reps, int) or self.reps < 1:
@@ -185,6 +188,10 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     (out / "table.tex").write_text(latex(labels, sections))
     (out / "aggregate.md").write_text(aggregate_markdown(agg, agg_notes, header))
     files += ["table.md", "table.tex", "aggregate.md"]
+    comparisons, compare_notes = compare(groups, options.compare, options.budgets, options.reps, options.seed)
+    if options.compare:
+        (out / "compare.md").write_text(compare_markdown(comparisons, compare_notes, header))
+        files.append("compare.md")
     if agg is not None:
         files += [p.name for p in plot_aggregate(agg, out / "aggregate")]
     summary = _json_safe(
@@ -197,6 +204,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
                 "reps": options.reps,
                 "budgets": list(options.budgets),
                 "seed": options.seed,
+                "compare": [list(p) for p in options.compare],
             },
             "runs": [_run_summary(r) for r in all_runs],
             "groups": [
@@ -206,6 +214,8 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             "notes": notes,
             "aggregate": agg.to_dict() if agg else None,
             "aggregate_notes": agg_notes,
+            "comparisons": [c.to_dict() for c in comparisons],
+            "compare_notes": compare_notes,
             "files": [*files, "summary.json"],
         }
     )

@@ -18,7 +18,7 @@ from dpsac.report.load import RunData
 
 # The paper's Table 2 column order, then any other label alphabetically
 PAPER_ORDER = ("sac", "td3", "dpsac")
-DISPLAY = {"sac": "SAC", "td3": "TD3", "dpsac": "DP-SAC"}
+DISPLAY = {"sac": "SAC", "td3": "TD3", "dpsac": "DP-SAC", "sb3-sac": "SB3 SAC", "sb3-td3": "SB3 TD3"}
 
 
 def display(label: str) -> str:
@@ -97,12 +97,17 @@ class Group:
     def final(self) -> Stat:
         return Stat.of(self.values[:, -1], int(self.steps[-1]))
 
-    def at_budget(self, budget: int) -> Stat | None:
-        """The last common evaluation at or before ``budget``, where every seed got as far as ``budget``."""
-        if self.steps[-1] < budget:
+    def values_at(self, budget: int) -> tuple[int, np.ndarray] | None:
+        """(step, [seeds] values) of the last common evaluation at or before ``budget``, where every seed got as
+        far as ``budget``."""
+        if not self.has_curve or self.steps[-1] < budget:
             return None
         i = int(np.searchsorted(self.steps, budget, side="right")) - 1
-        return None if i < 0 else Stat.of(self.values[:, i], int(self.steps[i]))
+        return None if i < 0 else (int(self.steps[i]), self.values[:, i])
+
+    def at_budget(self, budget: int) -> Stat | None:
+        at = self.values_at(budget)
+        return None if at is None else Stat.of(at[1], at[0])
 
 
 def make_group(env: str, label: str, group_runs: Sequence[RunData]) -> Group:

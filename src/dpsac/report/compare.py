@@ -1,0 +1,170 @@
+"""Pairs of labels compared on each task at fixed budgets: is A behind B, and by how much?
+
+For each pair (A, B), task and budget: each label's mean ± S.D. and IQM across seeds, the difference of the
+means A - B with its 95% stratified-bootstrap interval (the seeds of A and of B resampled apart, each label a
+stratum), and the ratio of the IQMs. Where the interval contains 0 the verdict is "no difference shown".
+Used for parity (dpsac's sac against sb3-sac) and for any two algorithms (dpsac against sac).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from dpsac.config import ConfigError
+from dpsac.report.stats import Group, Stat, display, fmt_steps
+
+LEVEL = 0.95
+MIN_SEEDS = 2  # a bootstrap over one seed has no spread: no interval, no verdict
+
+
+def iqm(x: np.ndarray, axis: int = -1) -> np.ndarray:
+    """Interquartile mean: the mean of the middle half, trimming floor(n / 4) values at each end (as
+    scipy.stats.trim_mean(x, 0.25), which rliable uses): for 5 seeds, the mean of the middle 3."""
+    x = np.sort(x, axis=axis)
+    n = x.shape[axis]
+    cut = n // 4
+    return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+
+
+def parse_pairs(items: Sequence[str]) -> list[tuple[str, str]]:
+    pairs = []
+    for item in items:
+        a, sep, b = item.partition(":")
+        if not sep or not a or not b or a == b:
+            raise ConfigError(f"--compare {item!r} is invalid: must be A:B with two different labels, e.g. sac:sb3-sac")
+        pairs.append((a, b))
+    return pairs
+
+
+@dataclass(frozen=True)
+class Comparison:
+    env: str
+    a: str
+    b: str
+    step: int  # the evaluation step read (the last common one at or before the budget)
+    budget: int
+    a_stat: Stat
+    b_stat: Stat
+    a_iqm: tuple[float, float, float]  # point, CI low, CI high
+    b_iqm: tuple[float, float, float]
+    diff: tuple[float, float, float]  # mean(A) - mean(B), CI low, CI high
+    iqm_ratio: float  # IQM(A) / IQM(B)
+
+    @property
+    def verdict(self) -> str:
+        if min(self.a_stat.n, self.b_stat.n) < MIN_SEEDS:
+            return f"too few seeds (under {MIN_SEEDS})"
+        _, lo, hi = self.diff
+        if lo > 0:
+            return f"{display(self.a)} ahead"
+        if hi < 0:
+            return f"{display(self.a)} behind"
+        return "no difference shown"
+
+    def to_dict(self) -> dict[str, Any]:
+        def ci(t: tuple[float, float, float]) -> dict[str, float]:
+            return {"point": t[0], "low": t[1], "high": t[2]}
+
+        return {
+            "env": self.env,
+            "a": self.a,
+            "b": self.b,
+            "budget": self.budget,
+            "step": self.step,
+            "a_stat": self.a_stat.to_dict(),
+            "b_stat": self.b_stat.to_dict(),
+            "a_iqm": ci(self.a_iqm),
+            "b_iqm": ci(self.b_iqm),
+            "mean_difference": ci(self.diff),
+            "iqm_ratio": self.iqm_ratio,
+            "verdict": self.verdict,
+        }
+
+
+def _interval(samples: np.ndarray) -> tuple[float, float]:
+    alpha = (1.0 - LEVEL) / 2.0
+    lo, hi = np.quantile(samples, [alpha, 1.0 - alpha])
+    return float(lo), float(hi)
+
+
+def compare(
+    groups: Sequence[Group], pairs: Sequence[tuple[str, str]], budgets: Sequence[int], reps: int, seed: int
+) -> tuple[list[Comparison], list[str]]:
+    """Every pair on every task where both labels have runs, at every budget both reached; and notes on the rest."""
+    by_key = {(g.env, g.label): g for g in groups if g.has_curve}
+    out: list[Comparison] = []
+    notes: list[str] = []
+    rng = np.random.default_rng(seed)
+    for a, b in pairs:
+        envs = sorted({env for env, label in by_key if label in (a, b)})
+        if not envs:
+            notes.append(f"compare {a}:{b}: no runs of either label")
+        for env in envs:
+            ga, gb = by_key.get((env, a)), by_key.get((env, b))
+            if ga is None or gb is None:
+                notes.append(f"compare {a}:{b} on {env}: no runs of {a if ga is None else b}")
+                continue
+            for budget in budgets:
+                va, vb = ga.values_at(budget), gb.values_at(budget)
+                if va is None or vb is None:
+                    notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
+                    continue
+                (step_a, xa), (step_b, xb) = va, vb
+                if step_a != step_b:
+                    notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: read at {step_a} and {step_b}")
+                ra = xa[rng.integers(0, len(xa), size=(reps, len(xa)))]  # [reps, seeds of A]
+                rb = xb[rng.integers(0, len(xb), size=(reps, len(xb)))]
+                d = ra.mean(axis=1) - rb.mean(axis=1)
+                ia, ib = float(iqm(xa)), float(iqm(xb))
+                out.append(
+                    Comparison(
+                        env=env,
+                        a=a,
+                        b=b,
+                        step=min(step_a, step_b),
+                        budget=budget,
+                        a_stat=Stat.of(xa, step_a),
+                        b_stat=Stat.of(xb, step_b),
+                        a_iqm=(ia, *_interval(iqm(ra))),
+                        b_iqm=(ib, *_interval(iqm(rb))),
+                        diff=(float(xa.mean() - xb.mean()), *_interval(d)),
+                        iqm_ratio=ia / ib if ib != 0 else math.nan,
+                    )
+                )
+    return out, notes
+
+
+def _ms(s: Stat) -> str:
+    sd = "" if math.isnan(s.sd) else f" ± {s.sd:.0f}"
+    return f"{s.mean:.0f}{sd} (n={s.n})"
+
+
+def _ci(t: tuple[float, float, float]) -> str:
+    return f"{t[0]:.0f} [{t[1]:.0f}, {t[2]:.0f}]"
+
+
+def compare_markdown(comparisons: Sequence[Comparison], notes: Sequence[str], header: Sequence[str]) -> str:
+    lines = ["# Pairwise comparisons", "", *(f"{h}\n" for h in header)]
+    lines += [
+        "For each task and budget: each label's mean ± S.D. across seeds and its IQM (interquartile mean) with a "
+        f"{LEVEL:.0%} bootstrap interval; the difference of the means A - B with its {LEVEL:.0%} stratified-"
+        "bootstrap interval (the seeds of A and of B resampled apart); and IQM(A) / IQM(B). Where the interval of "
+        "the difference contains 0, no difference is shown.",
+        "",
+        "| task | step | A | B | A: mean ± S.D. | B: mean ± S.D. | A: IQM [95% CI] | B: IQM [95% CI] "
+        "| A - B [95% CI] | IQM A / B | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for c in comparisons:
+        lines.append(
+            f"| {c.env} | {fmt_steps(c.step)} | {display(c.a)} | {display(c.b)} | {_ms(c.a_stat)} | {_ms(c.b_stat)} "
+            f"| {_ci(c.a_iqm)} | {_ci(c.b_iqm)} | {_ci(c.diff)} | {c.iqm_ratio:.2f} | {c.verdict} |"
+        )
+    if notes:
+        lines += ["", "Notes:", "", *(f"- {n}" for n in notes)]
+    return "\n".join(lines) + "\n"
