@@ -94,6 +94,10 @@ MATRIX: list[tuple[list[str], str]] = [
     (["train", "--out", "{a_file}"], "is not a writable directory"),
     (["train", "--seeds", "1", "1"], "seeds=[1, 1] is invalid: give one or more distinct seeds"),
     (["train", "--seed", "0", "--seeds", "1", "2"], "--seed 0 and --seeds 1 2 conflict"),
+    (["train", "--impl", "sb3", "--algo", "dpsac"], "impl=sb3 is invalid with algo='dpsac': Stable-Baselines3 has"),
+    (["train", "--impl", "sb3", "--algo", "sac", "--critic-lr", "0.001"], "uses one learning rate for all of them"),
+    (["train", "--impl", "sb3", "--algo", "td3", "--reward-scale", "5"], "reward_scale=5.0: Stable-Baselines3 has"),
+    (["train", "--impl", "stable"], "argument --impl: invalid choice: 'stable'"),
     # eval
     (["eval", "{missing}"], "is invalid: not a directory"),
     (["eval", "{empty_runs}"], "holds no policy.json + policy.safetensors"),
@@ -109,6 +113,10 @@ MATRIX: list[tuple[list[str], str]] = [
     (["sweep", "--algos", "sac", "--envs", "Hopper-v5", "--seeds", "-1"], "seed=-1 is invalid"),
     (["sweep", "--algos", "ppo", "--envs", "Hopper-v5", "--seeds", "0"], "invalid choice: 'ppo'"),
     (["sweep", "--status", "{missing}"], "is not a directory"),
+    (["sweep", *TINY_SWEEP, "--impls", "sb3", "sb3"], "impls repeats sb3: give each once"),
+    (["sweep", "--algos", "dpsac", "--envs", "Hopper-v5", "--seeds", "0", "--impls", "sb3"], "impl=sb3 is invalid"),
+    (["sweep", *TINY_SWEEP, "--set", "impl=sb3"], "impl is set by the sweep's --impls"),
+    (["report", "{empty_runs}", "--compare", "sac"], "--compare 'sac' is invalid: must be A:B"),
     (["sweep", "--algos", "sac", "--envs", "NoSuch-v0", "--seeds", "0"], "env='NoSuch-v0' is invalid"),
     (["sweep", "--algos", "sac", "--envs", "Hopper-v5", "CartPole-v1", "--seeds", "0"], "continuous Box action"),
     # bench

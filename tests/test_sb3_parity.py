@@ -35,7 +35,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from dpsac import Config, runs, train
 from dpsac.agents import make_agent
-from dpsac.config import resolve
+from dpsac.config import ConfigError, resolve
 from dpsac.envs import make_env
 from dpsac.sb3 import sb3_model
 from dpsac.train import episode_seed
@@ -417,3 +417,45 @@ def test_first_update_comes_one_step_earlier_than_sb3s(tmp_path: Path) -> None:
     model.learn(total_timesteps=total)
     assert ours == total - n + 1 == 11
     assert calls == list(range(n + 1, total + 1))  # SB3: after steps 41..50
+
+
+# --- SB3's runs as dpsac run directories (impl = "sb3")
+
+TINY_SB3 = dict(
+    env="Hopper-v5", total_steps=300, exploration_steps=200, eval_every=150, eval_episodes=2, hidden=(16, 16),
+    batch_size=32, threads=1,
+)  # fmt: skip
+
+
+def test_an_sb3_run_is_a_dpsac_run_directory(tmp_path: Path) -> None:
+    from dpsac.evaluate import EVAL_COLUMNS
+    from dpsac.report.load import load_runs
+
+    cfg = Config(algo="td3", impl="sb3", out=str(tmp_path), **TINY_SB3)  # type: ignore[arg-type]
+    run_dir = train(cfg, progress=False)
+    assert run_dir == tmp_path / "Hopper-v5" / "sb3-td3" / "seed_0"  # beside dpsac's td3/, never in it
+    rows = runs.read_csv(run_dir / "eval.csv")
+    assert list(rows[0]) == EVAL_COLUMNS and [int(r["step"]) for r in rows] == [150, 300]
+    assert all(len(r["returns"].split()) == 2 for r in rows)
+    status = runs.read_json(run_dir / "status.json")
+    assert (status["state"], status["step"], status["impl"]) == ("done", 300, "sb3")
+    saved = runs.read_json(run_dir / "config.json")
+    assert saved["config"]["impl"] == "sb3" and saved["versions"]["stable-baselines3"] and saved["versions"]["torch"]
+    (found,) = load_runs(tmp_path)
+    assert (found.label, found.algo, found.finished, list(found.steps)) == ("sb3-td3", "td3", True, [150, 300])
+    with pytest.raises(ConfigError, match="keeps no checkpoint"):
+        train(cfg, resume=True, progress=False)
+
+
+def test_a_sweep_trains_both_implementations_and_skips_them_when_done(tmp_path: Path) -> None:
+    from dpsac import sweep
+
+    p = sweep.plan(
+        out=tmp_path, algos=["sac"], envs=["Hopper-v5"], seeds=[0], impls=["dpsac", "sb3"],
+        overrides={k: v for k, v in TINY_SB3.items() if k not in ("env", "threads")},
+    )  # fmt: skip
+    assert [sweep.run_name(c) for c in p.configs] == ["Hopper-v5/sac/seed_0", "Hopper-v5/sb3-sac/seed_0"]
+    first = sweep.run(p, workers=1, report=lambda _: None)
+    assert first.exit_code == 0 and first.count("done") == 2
+    again = sweep.run(p, workers=1, report=lambda _: None)
+    assert again.count("skipped") == 2
