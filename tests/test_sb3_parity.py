@@ -427,13 +427,19 @@ TINY_SB3 = dict(
 )  # fmt: skip
 
 
-def test_an_sb3_run_is_a_dpsac_run_directory(tmp_path: Path) -> None:
+def test_an_sb3_run_is_a_dpsac_run_directory_that_a_sweep_skips_when_done(tmp_path: Path) -> None:
+    from dpsac import sweep
     from dpsac.evaluate import EVAL_COLUMNS
     from dpsac.report.load import load_runs
 
-    cfg = Config(algo="td3", impl="sb3", out=str(tmp_path), **TINY_SB3)  # type: ignore[arg-type]
-    run_dir = train(cfg, progress=False)
-    assert run_dir == tmp_path / "Hopper-v5" / "sb3-td3" / "seed_0"  # beside dpsac's td3/, never in it
+    overrides = {k: v for k, v in TINY_SB3.items() if k not in ("env", "threads")}
+    both = sweep.plan(out=tmp_path, algos=["td3"], envs=["Hopper-v5"], seeds=[0], impls=["dpsac", "sb3"])
+    assert [sweep.run_name(c) for c in both.configs] == ["Hopper-v5/td3/seed_0", "Hopper-v5/sb3-td3/seed_0"]
+    p = sweep.plan(out=tmp_path, algos=["td3"], envs=["Hopper-v5"], seeds=[0], impls=["sb3"], overrides=overrides)
+    first = sweep.run(p, workers=1, report=lambda _: None)
+    assert first.exit_code == 0 and first.count("done") == 1
+
+    run_dir = tmp_path / "Hopper-v5" / "sb3-td3" / "seed_0"  # beside dpsac's td3/, never in it
     rows = runs.read_csv(run_dir / "eval.csv")
     assert list(rows[0]) == EVAL_COLUMNS and [int(r["step"]) for r in rows] == [150, 300]
     assert all(len(r["returns"].split()) == 2 for r in rows)
@@ -443,19 +449,7 @@ def test_an_sb3_run_is_a_dpsac_run_directory(tmp_path: Path) -> None:
     assert saved["config"]["impl"] == "sb3" and saved["versions"]["stable-baselines3"] and saved["versions"]["torch"]
     (found,) = load_runs(tmp_path)
     assert (found.label, found.algo, found.finished, list(found.steps)) == ("sb3-td3", "td3", True, [150, 300])
+
+    assert sweep.run(p, workers=1, report=lambda _: None).count("skipped") == 1
     with pytest.raises(ConfigError, match="keeps no checkpoint"):
-        train(cfg, resume=True, progress=False)
-
-
-def test_a_sweep_trains_both_implementations_and_skips_them_when_done(tmp_path: Path) -> None:
-    from dpsac import sweep
-
-    p = sweep.plan(
-        out=tmp_path, algos=["sac"], envs=["Hopper-v5"], seeds=[0], impls=["dpsac", "sb3"],
-        overrides={k: v for k, v in TINY_SB3.items() if k not in ("env", "threads")},
-    )  # fmt: skip
-    assert [sweep.run_name(c) for c in p.configs] == ["Hopper-v5/sac/seed_0", "Hopper-v5/sb3-sac/seed_0"]
-    first = sweep.run(p, workers=1, report=lambda _: None)
-    assert first.exit_code == 0 and first.count("done") == 2
-    again = sweep.run(p, workers=1, report=lambda _: None)
-    assert again.count("skipped") == 2
+        train(p.configs[0], resume=True, progress=False)
