@@ -43,7 +43,15 @@ def _f(default: Any, help: str, source: str = "", **extra: Any) -> Any:
 
 @dataclass(frozen=True)
 class Config:
-    """One training run. ``None`` means "resolved from the task or algorithm" (see ``resolve``)."""
+    """One training run: every setting, each field one flag of ``dpsac train`` (``--total-steps`` is
+    ``total_steps``).
+
+    Frozen: ``cfg.replace(total_steps=50_000)`` makes a changed copy. A default of ``None`` means "resolved
+    from the task or algorithm" when the run starts (see ``resolve``): the exploration steps from the task's
+    name, the number of policies from the algorithm, the target entropy from the action space. Values are
+    checked when a run starts (``train`` raises ``ConfigError`` naming the first bad one), not here.
+    Defaults follow Table 1 of the paper; TD3's follow its own paper.
+    """
 
     # --- the run
     algo: Algo = _f("dpsac", "algorithm: dpsac (Dual-Policy SAC), sac (SAC v2) or td3", "paper")
@@ -137,12 +145,14 @@ class Config:
         return 1.0 - self.tau
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain data for JSON (``hidden`` as a list), as ``config.json`` stores it."""
         d = dataclasses.asdict(self)
         d["hidden"] = list(self.hidden)
         return d
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> Config:
+        """The inverse of ``to_dict``; a key that is not a field raises ``ConfigError`` naming it."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
         if unknown:
@@ -153,6 +163,7 @@ class Config:
         return cls(**d)
 
     def replace(self, **changes: Any) -> Config:
+        """A copy with the given fields changed (``dataclasses.replace``)."""
         return dataclasses.replace(self, **changes)
 
 

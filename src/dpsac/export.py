@@ -158,7 +158,26 @@ def onnx_model(policy: Policy) -> onnx.ModelProto:
 def export(source: str | Path, fmt: str, out: str | Path, member: int | None = None) -> tuple[Path, Path]:
     """Write the policy of ``source`` (a run directory or a policy file) to ``out`` and its JSON beside it.
 
-    Returns (file, JSON). ``out`` must end in ``.onnx`` or ``.safetensors``, as ``fmt`` says.
+    What ``dpsac export`` does. The JSON (``out`` with the suffix ``.json``) describes the observation and
+    action spaces, the rescaling from [-1, 1] to the task's bounds, and the computation. The ONNX graph
+    (opset 17) maps ``obs`` [batch, obs_dim] to ``action`` [batch, act_dim] in the task's units, and for
+    DP-SAC also gives ``member``, the selected policy (from 0). The safetensors file is the same pair of file
+    and JSON as a run's ``policy.safetensors``, which ``load_policy`` reads.
+
+    Args:
+        source: a run directory, or a policy file that ``load_policy`` reads.
+        fmt: ``"onnx"`` or ``"safetensors"``.
+        out: the file to write; its name must end in ``.onnx`` or ``.safetensors``, as ``fmt`` says, and its
+            directory must exist.
+        member: DP-SAC: export policy ``member`` alone (counted from 1); by default every member and the
+            selection rule, or the run's ``--eval-policy`` member.
+
+    Returns:
+        (file, JSON): the paths written.
+
+    Raises:
+        ConfigError: a bad format, name or directory, an unreadable policy, or ONNX export without the
+            ``onnx`` package (``pip install 'dpsac[onnx]'``).
     """
     from dpsac.runs import atomic_write_bytes, atomic_write_json
 

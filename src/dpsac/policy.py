@@ -79,21 +79,33 @@ def save_agent_policy(
 
 @dataclass
 class Policy:
-    """A deterministic policy: ``policy(obs)`` maps observations [D] or [B, D] to actions in task units."""
+    """A deterministic policy: ``policy(obs)`` maps observations [D] or [B, D] to actions in task units.
+
+    It runs with numpy alone: no JAX, no optimizer, no replay buffer. For SAC and DP-SAC each member's mean
+    action tanh(mean_k), chosen by the run's selection rule evaluated at those actions (or the member that
+    ``--eval-policy`` fixes); for TD3 the actor's tanh(mu(s)). Made by ``load_policy``.
+
+    Attributes:
+        layers: each layer as (weights [members, in, out], biases [members, out]).
+        meta: the description of ``policy.json``: algorithm and task, observation and action sizes, action
+            bounds, number of policies, log-std bounds, selection rule, ``eval_policy``, the step written at.
+    """
 
     layers: list[tuple[np.ndarray, np.ndarray]]  # (w [K, in, out], b [K, out])
     meta: dict[str, Any]
 
     @property
     def act_low(self) -> np.ndarray:
+        """The task's lower action bounds [A]."""
         return np.asarray(self.meta["act_low"], np.float32)
 
     @property
     def act_high(self) -> np.ndarray:
+        """The task's upper action bounds [A]."""
         return np.asarray(self.meta["act_high"], np.float32)
 
     def normalized(self, obs: np.ndarray) -> np.ndarray:
-        """Actions in [-1, 1], the agent's own range."""
+        """Actions in [-1, 1], the agent's own range, for observations [D] or [B, D] (float32 out)."""
         obs = np.asarray(obs, np.float32)
         single = obs.ndim == 1
         x = obs[None] if single else obs
@@ -124,11 +136,13 @@ class Policy:
         return a[0] if single else a
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """Actions in the task's units: ``normalized(obs)`` rescaled from [-1, 1] to the action bounds."""
         a = self.normalized(obs)
         return self.act_low + (a + 1.0) * 0.5 * (self.act_high - self.act_low)
 
     @property
     def n_members(self) -> int:
+        """The number of policies: 2 for DP-SAC (or K), 1 for SAC and TD3."""
         return int(self.layers[0][0].shape[0])
 
     def member(self, k: int) -> Policy:
@@ -143,7 +157,18 @@ def load_policy(path: str | Path) -> Policy:
     """Load a policy: a run directory (its policy.safetensors + policy.json), or the path of either file of a
     pair ``<name>.safetensors`` + ``<name>.json`` (such as ``dpsac export --format safetensors`` writes).
 
-    A .safetensors file without its JSON still loads: its header carries the same description.
+    A .safetensors file without its JSON still loads: its header carries the same description. Nothing is
+    unpickled: the arrays are read through safetensors, the description through JSON.
+
+    Args:
+        path: a run directory, or a policy file of either kind.
+
+    Returns:
+        The policy, callable on observations: ``load_policy(run_dir)(obs)``.
+
+    Raises:
+        ConfigError: no policy there (a run not finished yet), or a file that is not a readable dpsac policy;
+            one line naming the path.
     """
     p = Path(path)
     try:

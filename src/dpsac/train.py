@@ -589,12 +589,33 @@ def train(
     env: gym.Env | EnvFactory | None = None,
     callbacks: Sequence[EvalCallback] = (),
 ) -> Path:
-    """Train one run and return its run directory. Bad values raise ``ConfigError`` before anything is written.
+    """Train one run and return its run directory, ``<cfg.out>/<cfg.env>/<label>/seed_<cfg.seed>/``.
 
-    ``env``: an environment factory (preferred: called for the training and the evaluation environment) or
-    instance, instead of the Gymnasium id; ``cfg.env`` then only names the run directory.
-    ``callbacks``: called after each evaluation with its eval.csv row (plus ``run_dir``); one that returns
-    ``False`` stops the run there (it is checkpointed and its policy written; ``--resume`` goes on).
+    What ``dpsac train`` does, from the same ``Config``. The run directory receives ``config.json``,
+    ``eval.csv``, ``progress.csv``, TensorBoard events, ``status.json``, the resumable checkpoint and, at the
+    end, the final policy (``policy.safetensors`` + ``policy.json``, which ``load_policy`` reads).
+
+    Args:
+        cfg: the run's configuration; its ``None`` defaults are resolved here.
+        resume: continue the run in the run directory from its latest checkpoint (a fresh start where the
+            directory is empty); its configuration must match the saved one, except for the keys that may
+            change (``total_steps``, ``device``, ``threads``, ``out`` and the W&B settings).
+        overwrite: delete the run directory's contents and start again.
+        progress: show a progress bar on stderr (only where it is a terminal).
+        env: an environment factory (preferred: called for the training and the evaluation environment) or
+            instance, instead of the Gymnasium id; ``cfg.env`` then only names the run directory.
+        callbacks: called after each evaluation with its eval.csv row (plus ``run_dir``); one that returns
+            ``False`` stops the run there (it is checkpointed and its policy written; ``resume=True`` goes on).
+
+    Returns:
+        The run directory.
+
+    Raises:
+        ConfigError: a bad value (of ``cfg``, the task or the run directory), before anything is written;
+            also a directory that already holds a run while neither ``resume`` nor ``overwrite`` is given.
+        DivergenceError: a loss, Q-value, temperature or action became non-finite; the run stopped with
+            ``divergence.json`` and keeps its last good checkpoint.
+        Interrupted: SIGTERM or a first Ctrl-C; the run checkpointed at the end of its step and stopped.
     """
     return train_population(
         cfg, [cfg.seed], resume=resume, overwrite=overwrite, progress=progress, env=env, callbacks=callbacks
@@ -613,11 +634,31 @@ def train_population(
 ) -> list[Path]:
     """Train one run per seed in one process, their networks stacked, and return their run directories.
 
-    Each seed has its own task, buffer and random streams and writes ``<out>/<env>/<algo>/seed_<k>/``
-    exactly as ``train`` with that seed would; its results match a run alone to float rounding (the
-    stacked matmuls may round differently). ``cfg.seed`` is ignored. ``env`` must be an id or a factory:
-    one instance cannot serve several seeds. A callback that returns ``False`` stops every seed at that
-    evaluation. A seed that diverges stops alone; the others go on, and DivergenceError is raised at the end.
+    What ``dpsac train --seeds`` does. The seeds' networks are stacked along a leading axis and updated by
+    one vmapped update. Each seed has its own task, buffer and random streams and writes
+    ``<out>/<env>/<algo>/seed_<k>/`` exactly as ``train`` with that seed would; its results match a run alone
+    to float rounding (the stacked matmuls may round differently), and its checkpoint is an ordinary run's.
+
+    Args:
+        cfg: the configuration every seed shares; ``cfg.seed`` is ignored.
+        seeds: one or more distinct seeds.
+        resume: continue every seed at the newest step all of them hold a checkpoint of.
+        overwrite: delete the seeds' run directories and start again.
+        progress: show a progress bar on stderr (only where it is a terminal).
+        env: a Gymnasium id's replacement as in ``train``, but a factory: one instance cannot serve
+            several seeds.
+        callbacks: as in ``train``, called for each seed's row; one that returns ``False`` stops every seed
+            at that evaluation.
+
+    Returns:
+        The run directories, in the order of ``seeds``.
+
+    Raises:
+        ConfigError: bad input as in ``train``, repeated seeds, or a population of which only some seeds
+            have a run to resume.
+        DivergenceError: at the end, if any seed diverged; a seed that diverges stops alone and the others
+            go on.
+        Interrupted: as in ``train``; every seed checkpoints.
     """
     seeds = list(seeds)
     if not seeds or len(set(seeds)) != len(seeds):

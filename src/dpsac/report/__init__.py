@@ -36,6 +36,22 @@ DEFAULT_BUDGETS = (100_000, 300_000, 1_000_000)
 
 @dataclass(frozen=True)
 class ReportOptions:
+    """What ``make_report`` computes beyond its defaults; each field is an option of ``dpsac report``.
+
+    Attributes:
+        bootstrap_band: shade the 95% bootstrap CI of each curve's mean too, beside the min-max band
+            (``--bootstrap-band``).
+        reps: bootstrap resamples, for the curves' bands, for rliable's intervals and for ``compare``.
+        budgets: the steps at which the tables read each label's return (``--budgets``), where reached.
+        random_scores: per task (by id or name), the return of a random policy, for the normalised
+            aggregate scores (``--random-score``); by default D4RL's for Ant, HalfCheetah, Hopper, Walker2d.
+        reference_scores: per task, the return that scores 1 (``--reference-score``); by default D4RL's
+            expert returns.
+        seed: the seed of every bootstrap, so that a report is reproducible.
+        compare: (A, B) label pairs to compare on each task at each budget, into ``compare.md``
+            (``--compare A:B``).
+    """
+
     bootstrap_band: bool = False  # shade the 95% bootstrap CI of each curve's mean too
     reps: int = 2000  # bootstrap resamples, for the curves' bands and for rliable
     budgets: tuple[int, ...] = DEFAULT_BUDGETS
@@ -154,7 +170,28 @@ def require_extras() -> None:
 
 
 def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | None = None) -> dict[str, Any]:
-    """Write the report's files into ``out`` and return summary.json's content."""
+    """Write the report's files into ``out`` and return summary.json's content.
+
+    What ``dpsac report`` does. It reads run directories alone (config.json, status.json, eval.csv,
+    error.txt), never the agents or JAX, and writes: ``curves.png``/``.pdf`` (the paper's Figure 4),
+    ``table.md``/``.tex`` (its Table 2, with both readings of "max evaluation reward"), ``aggregate.md``/
+    ``.png``/``.pdf`` (rliable over tasks on normalised scores), ``compare.md`` (with ``options.compare``)
+    and ``summary.json`` (every number, and each curve). Unfinished, missing or unequal runs are never
+    averaged silently: each is listed in the notes of ``table.md``.
+
+    Args:
+        runs_dir: the root of the run directories, ``<runs_dir>/<env>/<label>/seed_<k>/`` (a sweep's
+            ``--out``).
+        out: the directory to write into; made if missing.
+        options: what to compute beyond the defaults.
+
+    Returns:
+        The content of ``summary.json``.
+
+    Raises:
+        ConfigError: a bad option, no run directories under ``runs_dir``, ``out`` not a directory, or the
+            ``report`` extra not installed (``pip install 'dpsac[report]'``); before anything is written.
+    """
     options = options or ReportOptions()
     options.validate()
     require_extras()
