@@ -1,9 +1,9 @@
 """Write the command-line reference from the code, so that it cannot drift from it.
 
-    python scripts/cli_reference.py           rewrite docs/cli.md and the README's `dpsac train` table
+    python scripts/cli_reference.py           rewrite docs/cli.md and the `dpsac train` table of docs/training.md
     python scripts/cli_reference.py --check   exit 1, naming the stale file, if either is out of date
 
-docs/cli.md: every subcommand of ``dpsac.cli.build_parser()`` with every option. README.md: the table of
+docs/cli.md: every subcommand of ``dpsac.cli.build_parser()`` with every option. docs/training.md: the table of
 ``dpsac train`` options, one row per ``dpsac.config.Config`` field, between the two marker lines below.
 """
 
@@ -20,7 +20,7 @@ from dpsac.config import Config
 
 ROOT = Path(__file__).resolve().parent.parent
 CLI_MD = ROOT / "docs" / "cli.md"
-README = ROOT / "README.md"
+TRAINING_MD = ROOT / "docs" / "training.md"
 BEGIN = "<!-- begin: dpsac train options, written by scripts/cli_reference.py from Config; do not edit -->"
 END = "<!-- end: dpsac train options -->"
 
@@ -93,16 +93,17 @@ def train_table() -> str:
     return "\n".join(rows) + "\n"
 
 
-def readme_with_table(readme: str) -> str:
-    if BEGIN not in readme or END not in readme:
-        raise SystemExit(f"{README} lacks the marker lines {BEGIN!r} ... {END!r}")
-    head, rest = readme.split(BEGIN, 1)
+def page_with_table(page: str) -> str:
+    """The training page with the table between its marker lines written anew."""
+    if BEGIN not in page or END not in page:
+        raise SystemExit(f"{TRAINING_MD} lacks the marker lines {BEGIN!r} ... {END!r}")
+    head, rest = page.split(BEGIN, 1)
     _, tail = rest.split(END, 1)
     return f"{head}{BEGIN}\n{train_table()}{END}{tail}"
 
 
 def main(argv: list[str]) -> int:
-    expected = {CLI_MD: cli_markdown(), README: readme_with_table(README.read_text())}
+    expected = {CLI_MD: cli_markdown(), TRAINING_MD: page_with_table(TRAINING_MD.read_text())}
     if "--check" in argv:
         stale = [p for p, text in expected.items() if not p.exists() or p.read_text() != text]
         for p in stale:

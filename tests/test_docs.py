@@ -1,4 +1,8 @@
-"""The documentation runs as written: the README's Python examples, its command lines, and the CLI reference."""
+"""The documentation runs as written: the pages' runnable Python blocks, every command line, the CLI reference.
+
+A Python block is runnable when the line just before its fence is RUNNABLE; the runnable blocks of one page run
+top to bottom as one script. Every `dpsac ...` line of a shell block, in any page or the README, must parse.
+"""
 
 from __future__ import annotations
 
@@ -7,6 +11,7 @@ import re
 import shlex
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -14,43 +19,78 @@ import pytest
 from dpsac.cli import build_parser
 
 ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs"
 README = ROOT / "README.md"
-# the README sections (by the start of their titles) whose Python blocks form one example, run top to bottom
-EXAMPLE_SECTIONS = ("## Python API", "## Using a trained policy elsewhere")
-# the example trains for 50,000 steps; the test trains 1,100 of them (1,000 warm-up steps, then 100 updates)
+PAGES = [README, *sorted(DOCS.rglob("*.md"))]
+RUNNABLE = "<!-- runnable -->"
+SHELL = ("", "bash", "sh", "shell")  # the info strings of shell blocks
+# the examples train for 50,000 steps; the test trains 1,100 of them (1,000 warm-up steps, then 100 updates)
 STEPS_AS_WRITTEN, STEPS_IN_TEST = "total_steps=50_000", "total_steps=1_100"
 
 
-def sections(text: str) -> dict[str, str]:
-    parts = re.split(r"^(## .*)$", text, flags=re.MULTILINE)
-    return {parts[i].strip(): parts[i + 1] for i in range(1, len(parts) - 1, 2)}
+def name(page: Path) -> str:
+    return page.relative_to(ROOT).as_posix()
 
 
-def code_blocks(text: str, lang: str) -> list[str]:
-    """The fenced blocks of ``text`` whose info string is ``lang`` ("" for a bare fence)."""
-    blocks: list[str] = []
+def fenced_blocks(text: str) -> list[tuple[str, str, bool]]:
+    """The fenced blocks of ``text`` as (info string, code, runnable: RUNNABLE is the line before the fence)."""
+    blocks: list[tuple[str, str, bool]] = []
     current: list[str] | None = None
+    info, runnable, previous = "", False, ""
     for line in text.splitlines():
         if current is None and line.startswith("```"):
-            current, info = [], line[3:].strip()
+            current, info, runnable = [], line[3:].strip(), previous.strip() == RUNNABLE
         elif current is not None and line.strip() == "```":
-            if info == lang:
-                blocks.append("\n".join(current) + "\n")
+            blocks.append((info, "\n".join(current) + "\n", runnable))
             current = None
         elif current is not None:
             current.append(line)
+        previous = line
     return blocks
 
 
-@pytest.mark.slow  # about 20 s: a real (short) training, its compile included
-def test_readme_python_example_runs_as_written(tmp_path: Path) -> None:
-    """A new user's session: train, load the policy, run an episode, export to ONNX and run that, in a clean cwd."""
-    by_title = sections(README.read_text())
-    titles = [t for t in by_title if t.startswith(EXAMPLE_SECTIONS)]
-    blocks = [b for title in titles for b in code_blocks(by_title[title], "python")]
-    assert len(blocks) == 2, "the README's Python examples moved: update EXAMPLE_SECTIONS"
+def runnable_script(page: Path) -> str:
+    return "\n".join(code for info, code, runnable in fenced_blocks(page.read_text()) if runnable)
+
+
+RUNNABLE_PAGES = [p for p in PAGES if runnable_script(p)]
+
+
+def test_runnable_marks_python_blocks() -> None:
+    """A mark that is not followed by a Python block would silently run nothing: each one must be."""
+    for page in PAGES:
+        text = page.read_text()
+        marks = sum(line.strip() == RUNNABLE for line in text.splitlines())
+        python = [info for info, _, runnable in fenced_blocks(text) if runnable]
+        assert python == ["python"] * marks, f"{name(page)}: each {RUNNABLE} must stand just before a ```python fence"
+    assert "docs/using.md" in map(name, RUNNABLE_PAGES), "the Python API example is no longer marked runnable"
+
+
+def check_using(cwd: Path, stdout: str) -> None:
+    """A new user's session: train, load the policy, run an episode, export to ONNX and run that."""
+    lines = stdout.splitlines()
+    assert lines[0].startswith("step 1100: return ")  # the callback saw the final evaluation
+    assert re.fullmatch(r"runs/Hopper-v5/dpsac/seed_0: return -?\d+\.\d", lines[-1]), lines[-1]
+    assert sorted(p.name for p in cwd.iterdir()) == ["hopper.json", "hopper.onnx", "runs"]  # nothing else left
+
+
+# what each runnable page's script must print and leave behind, beyond exiting with 0
+CHECKS: dict[str, Callable[[Path, str], None]] = {"docs/using.md": check_using}
+# the number of runnable blocks of each page, so that a block that loses its mark is noticed
+BLOCKS = {"docs/using.md": 2}
+
+
+@pytest.mark.slow  # about 20 s a page that trains: a real (short) training, its compile included
+@pytest.mark.parametrize("page", RUNNABLE_PAGES, ids=name)
+def test_runnable_blocks_run_as_written(page: Path, tmp_path: Path) -> None:
+    """The page's runnable blocks as one script, in a clean cwd, with its training shortened."""
+    blocks = [code for info, code, runnable in fenced_blocks(page.read_text()) if runnable]
+    assert len(blocks) == BLOCKS.get(name(page), len(blocks)), f"{name(page)}'s runnable blocks changed: update BLOCKS"
     script = "\n".join(blocks)
-    assert script.count(STEPS_AS_WRITTEN) == 1, "the README example's training length changed: update this test"
+    # any training in a page's example is the one length this test knows how to shorten
+    assert script.count("total_steps=") == script.count(STEPS_AS_WRITTEN), "a new training length: update this test"
+    if name(page) == "docs/using.md":
+        assert script.count(STEPS_AS_WRITTEN) == 1, "the example's training length changed: update this test"
     cwd = tmp_path / "user"
     cwd.mkdir()
     proc = subprocess.run(
@@ -62,24 +102,36 @@ def test_readme_python_example_runs_as_written(tmp_path: Path) -> None:
         env={**os.environ, "JAX_PLATFORMS": "cpu"},
     )
     assert proc.returncode == 0, proc.stderr[-3000:]
-    lines = proc.stdout.splitlines()
-    assert lines[0].startswith("step 1100: return ")  # the callback saw the final evaluation
-    assert re.fullmatch(r"runs/Hopper-v5/dpsac/seed_0: return -?\d+\.\d", lines[-1]), lines[-1]
-    assert sorted(p.name for p in cwd.iterdir()) == ["hopper.json", "hopper.onnx", "runs"]  # nothing else left
+    if name(page) in CHECKS:
+        CHECKS[name(page)](cwd, proc.stdout)
 
 
-def readme_commands() -> list[list[str]]:
-    """Every `dpsac ...` command of the README's shell blocks, as argv (comments dropped, continued lines joined)."""
+def page_commands() -> list[tuple[str, list[str]]]:
+    """Every `dpsac ...` command of the shell blocks of every page, as (page, argv): comments dropped,
+    continued lines joined."""
     commands = []
-    for block in code_blocks(README.read_text(), ""):
-        for line in block.replace("\\\n", " ").splitlines():
-            if line.split()[:1] == ["dpsac"]:
-                commands.append(shlex.split(line, comments=True)[1:])
+    for page in PAGES:
+        for info, code, _ in fenced_blocks(page.read_text()):
+            if info not in SHELL:
+                continue
+            for line in code.replace("\\\n", " ").splitlines():
+                if line.split()[:1] == ["dpsac"]:
+                    commands.append((name(page), shlex.split(line, comments=True)[1:]))
     return commands
 
 
-@pytest.mark.parametrize("argv", readme_commands(), ids=" ".join)
-def test_readme_command_lines_parse(argv: list[str]) -> None:
+COMMANDS = page_commands()
+
+
+def test_the_pages_show_every_subcommand() -> None:
+    """The command lines below come from the pages: if the parsing of the pages broke, this would find few."""
+    shown = {argv[0] for _, argv in COMMANDS}
+    assert {"train", "eval", "export", "sweep", "report", "bench"} <= shown, shown
+    assert "README.md" in {page for page, _ in COMMANDS}
+
+
+@pytest.mark.parametrize("page, argv", COMMANDS, ids=[f"{p}: {' '.join(a)}" for p, a in COMMANDS])
+def test_command_lines_parse(page: str, argv: list[str]) -> None:
     build_parser().parse_args(argv)  # an unknown subcommand or flag exits with status 2
 
 

@@ -1,0 +1,78 @@
+site_name: dpsac
+site_description: Dual-Policy Soft Actor-Critic, SAC and TD3 in JAX for Gymnasium continuous control
+docs_dir: docs
+# CI builds with `mkdocs build --strict` (scripts/test.sh): a warning, a broken link or anchor fails it
+strict: true
+
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - navigation.footer
+    - content.code.copy
+  palette:
+    primary: deep purple
+
+nav:
+  - Home: index.md
+  - Getting started: getting-started.md
+  - The algorithm:
+      - What DP-SAC changes: algorithm.md
+      - The paper's ambiguities: ambiguities.md
+  - Training: training.md
+  - Using a trained agent: using.md
+  - Experiments:
+      - Sweeps and reports: experiments.md
+      - A scaled reproduction: reproduction/README.md
+      - "Parity with Stable-Baselines3: the audit": parity.md
+  - Reliability: reliability.md
+  - Speed: speed.md
+  - Reference:
+      - Command line: cli.md
+      - Python API: api.md
+  - Contributing: contributing.md
+
+# pages written by `dpsac report`, linked from the reproduction's page
+not_in_nav: |
+  /reproduction/table.md
+  /reproduction/aggregate.md
+
+hooks:
+  - scripts/docs_hooks.py
+
+markdown_extensions:
+  - admonition
+  - attr_list
+  - tables
+  - toc:
+      permalink: true
+  - pymdownx.highlight
+  - pymdownx.superfences
+
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [src]
+          options:
+            extensions:
+              - scripts/docs_api.py:DpsacAPI
+            docstring_style: google
+            docstring_section_style: table
+            show_source: false
+            show_root_heading: true
+            show_root_full_path: true
+            show_symbol_type_heading: true
+            heading_level: 3
+            merge_init_into_class: true
+            separate_signature: true
+            show_signature_annotations: true
+            signature_crossrefs: true
+            members_order: source
+
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
