@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
-# Set up, then lint, type-check and test: the fast suite, then the slow learning checks.
+# Set up, then lint, type-check, build the documentation site and test: the fast suite, then the slow checks.
 #   scripts/test.sh          everything (what CI runs)
-#   scripts/test.sh --fast   lint, types and the fast suite only
+#   scripts/test.sh --fast   lint, types, the site and the fast suite only
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
@@ -10,6 +10,9 @@ export JAX_PLATFORMS=cpu
 export DPSAC_CACHE_DIR="${DPSAC_CACHE_DIR:-$(mktemp -d -t dpsac-cache-XXXXXX)}"
 echo "== ruff"; .venv/bin/ruff check src tests benchmarks scripts
 echo "== mypy"; .venv/bin/mypy
+# the documentation site, built where it leaves nothing in the work tree: a warning or a broken link fails it
+# (not --quiet: it hides the warnings, and --strict then passes)
+echo "== docs"; NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --site-dir "$(mktemp -d -t dpsac-site-XXXXXX)"
 # two workers, each file on one of them (module fixtures are built once): the suite is compile-bound
 echo "== fast tests"; .venv/bin/python -m pytest -m "not slow" -q --durations=10 -n 2 --dist loadfile
 if [ "${1:-}" != "--fast" ]; then
