@@ -19,6 +19,8 @@ from dpsac import runs as dpsac_runs
 from dpsac import sweep
 from dpsac.cli import main
 from dpsac.config import Config, ConfigError
+from dpsac.sweep import records as sweep_records
+from dpsac.sweep import unit as sweep_unit
 
 # Tiny but real: Hopper-v5 in MuJoCo, evaluations and checkpoints every 300 steps
 TINY = [
@@ -182,14 +184,14 @@ def test_status_lists_done_running_interrupted_failed_pending(
     p = sweep.plan(
         out=tmp_path, algos=["sac"], envs=["Hopper-v5"], seeds=[0, 1, 2, 3, 4], overrides={"total_steps": 900}
     )
-    sweep._update_manifest(p)  # what a sweep writes first: the runs it plans
+    sweep_records._update_manifest(p)  # what a sweep writes first: the runs it plans
     root = tmp_path / "Hopper-v5" / "sac"
     _write_status(root / "seed_0", "done", 900, 900, 123.4)
     _write_status(root / "seed_1", "running", 300, 900, 50.0)
     _write_status(root / "seed_2", "running", 600, 900, 60.0)  # killed: nobody holds its lock
     (root / "seed_3").mkdir()
     (root / "seed_3" / "error.txt").write_text("ConfigError: tau=5.0 is invalid: must be in (0, 1]\n\nTraceback...")
-    with sweep._run_lock(p.records, "Hopper-v5/sac/seed_1") as held:
+    with sweep_records._run_lock(p.records, "Hopper-v5/sac/seed_1") as held:
         assert held
         assert main(["sweep", "--status", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -270,9 +272,9 @@ def test_a_population_worker_skips_busy_and_done_members_and_splits_resumable_fr
     monkeypatch.setattr(train_module, "train_population", fake_train_population)
     records = tmp_path / sweep.SWEEP_DIR
     log = records / "logs" / "Hopper-v5__sac__seed_0.log"
-    with sweep._run_lock(records, "Hopper-v5/sac/seed_5") as held:  # another process trains seed 5
+    with sweep_records._run_lock(records, "Hopper-v5/sac/seed_5") as held:  # another process trains seed 5
         assert held
-        outcomes = sweep._train_population_locked(cfgs, records, "s1", None, log)
+        outcomes = sweep_unit._train_population_locked(cfgs, records, "s1", None, log)
     assert calls == [([0, 1], True, False), ([3], True, False), ([2], False, True)]
     assert [o.result for o in outcomes] == ["done", "done", "done", "done", "skipped", "busy"]
     assert [o.mode for o in outcomes[:4]] == ["resume", "resume", "restart", "resume"]
@@ -296,7 +298,9 @@ def test_a_population_records_its_failure_and_divergence_for_each_member(
     records = tmp_path / sweep.SWEEP_DIR
     log = records / "logs" / "Hopper-v5__sac__seed_0.log"
     # tau=5 passes the sweep's type check, not train_population's: every member fails, each with its error file
-    outcomes = sweep._train_population_locked(_population_cfgs(tmp_path, [0, 1], tau=5.0), records, "s1", None, log)
+    outcomes = sweep_unit._train_population_locked(
+        _population_cfgs(tmp_path, [0, 1], tau=5.0), records, "s1", None, log
+    )
     assert [(o.result, o.error) for o in outcomes] == [
         ("failed", "ConfigError: tau=5.0 is invalid: must be in (0, 1]")
     ] * 2
@@ -319,7 +323,7 @@ def test_a_population_records_its_failure_and_divergence_for_each_member(
         )
 
     monkeypatch.setattr(train_module, "train_population", diverging)
-    outcomes = sweep._train_population_locked(_population_cfgs(tmp_path, [2, 3, 4]), records, "s2", None, log)
+    outcomes = sweep_unit._train_population_locked(_population_cfgs(tmp_path, [2, 3, 4]), records, "s2", None, log)
     assert [o.result for o in outcomes] == ["failed", "done", "failed"]
     error = outcomes[2].error or ""
     assert error.startswith("DivergenceError: run diverged at step 500: q became non-finite; diagnostics in ")
@@ -334,7 +338,7 @@ def test_a_population_records_its_failure_and_divergence_for_each_member(
     # a worker that died: each member it had not finished is recorded as crashed
     sweep.log_event(records, "done", sweep="s3", run="Hopper-v5/sac/seed_5", step=900)
     _write_status(tmp_path / "Hopper-v5" / "sac" / "seed_5", "done", 900, 900, 1.0)
-    crashed = sweep._record_population_crash(_population_cfgs(tmp_path, [5, 6]), "s3", "signal SIGKILL")
+    crashed = sweep_unit._record_population_crash(_population_cfgs(tmp_path, [5, 6]), "s3", "signal SIGKILL")
     assert [o.result for o in crashed] == ["done", "failed"]
     error = (tmp_path / "Hopper-v5" / "sac" / "seed_6" / "error.txt").read_text()
     assert error.startswith("WorkerDied: signal SIGKILL") and "logs/Hopper-v5__sac__seed_5.log" in error

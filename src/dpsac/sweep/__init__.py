@@ -1,0 +1,222 @@
+"""The paper's experiment grid, algorithms x tasks x seeds (x variants), on local worker processes or on Ray.
+
+Every run of the grid is one ``dpsac.train`` call in a process of its own: XLA reads its threading flags once,
+when JAX is first imported, so a run pinned to one core must start in a fresh process. With ``population=N``
+the seeds of each configuration are trained N at a time in one process instead, as one
+``dpsac.train.train_population`` call (their networks stacked): on a GPU that batches their updates, on a
+CPU one run per core is usually faster. A sweep is
+restartable: run it again with the same arguments and it skips the runs whose status.json says done, resumes
+the others from their checkpoints and starts those never started. One failing run is recorded (error.txt in
+its run directory) and the others go on. The sweep keeps its own records beside the runs it trains:
+
+<out>/_sweep/
+  manifest.json       every run a sweep into <out> has planned, so that --status lists those not yet started
+  events.jsonl        one JSON line per event: a sweep's start and end, each run skipped, started (fresh,
+                      restart or resume), done, failed or interrupted
+  logs/<run>.log      each run's own output (its log lines, warnings), appended attempt after attempt; a
+                      population's output goes to its first member's log (its start events name the log)
+  locks/<run>.lock    held (flock) by the process training the run: it tells a running run from a stopped one,
+                      and keeps two sweeps from training the same run
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+import uuid
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal, get_args
+
+from dpsac import runs
+from dpsac.config import Config, ConfigError
+from dpsac.sweep.grid import (
+    GRID_KEYS,
+    PRESETS,
+    Plan,
+    Variant,
+    check_key,
+    parse_assignment,
+    parse_overrides,
+    parse_value,
+    parse_variant,
+    plan,
+    populations,
+)
+from dpsac.sweep.local import _run_local, core_slots
+from dpsac.sweep.ray import _check_ray_installed, _ray_connect, _run_ray
+from dpsac.sweep.records import (
+    ERROR_FILE,
+    SWEEP_DIR,
+    RunState,
+    RunStatus,
+    _update_manifest,
+    format_status,
+    log_event,
+    read_events,
+    run_name,
+    run_status,
+    statuses,
+)
+from dpsac.sweep.unit import Outcome, Result, run_unit
+
+Backend = Literal["local", "ray"]
+BACKENDS: tuple[str, ...] = get_args(Backend)
+
+# --- the sweep
+
+
+@dataclass(frozen=True)
+class SweepResult:
+    out: Path
+    outcomes: tuple[Outcome, ...]
+
+    def count(self, result: Result) -> int:
+        return sum(o.result == result for o in self.outcomes)
+
+    @property
+    def exit_code(self) -> int:
+        if self.count("failed"):
+            return 1
+        return 130 if self.count("interrupted") else 0
+
+    def summary(self) -> str:
+        labels: dict[Result, str] = {
+            "done": "trained to the end now",
+            "skipped": "already done (skipped)",
+            "failed": "failed",
+            "interrupted": "interrupted",
+            "busy": "being trained by another process",
+        }
+        parts = [f"{self.count(r)} {text}" for r, text in labels.items() if self.count(r) or r in ("done", "failed")]
+        lines = [f"sweep of {len(self.outcomes)} runs into {self.out}: " + ", ".join(parts)]
+        for o in self.outcomes:
+            if o.result == "failed":
+                lines.append(f"  failed: {o.name}: {o.error} (details: {self.out / o.name / ERROR_FILE})")
+        if self.count("interrupted") or self.count("failed"):
+            lines.append("rerun the same command to resume the unfinished runs")
+        return "\n".join(lines)
+
+
+def check_backend(
+    backend: str = "local", workers: int | None = None, address: str | None = None, gpus_per_run: float = 0.0
+) -> None:
+    """ConfigError for options that do not fit the backend, or for Ray where it is not installed."""
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend={backend!r} is invalid: must be one of {', '.join(BACKENDS)}")
+    if workers is not None and (not isinstance(workers, int) or workers < 1):
+        raise ConfigError(f"workers={workers!r} is invalid: must be a positive integer")
+    if not (isinstance(gpus_per_run, int | float) and gpus_per_run >= 0):
+        raise ConfigError(f"gpus_per_run={gpus_per_run!r} is invalid: must be a non-negative number")
+    if backend == "local" and (address is not None or gpus_per_run):
+        raise ConfigError("--address and --gpus-per-run are for --backend ray")
+    if backend == "ray" and workers is not None:
+        raise ConfigError("--workers is for --backend local (Ray places runs by their --cpus-per-run)")
+    if backend == "ray":
+        _check_ray_installed()
+
+
+def describe(p: Plan) -> str:
+    """What a sweep of this plan would do with each run, from the files alone (--dry-run)."""
+    lines = []
+    for cfg in p.configs:
+        st = run_status(p.out, run_name(cfg), cfg.total_steps)
+        if st.state in ("done", "running", "pending"):
+            what = {"done": "skip (done)", "running": "skip (another process is training it)", "pending": "start"}
+            lines.append(f"{st.name}: {what[st.state]}")
+            continue
+        resumable = runs.find_checkpoint(runs.run_dir_for(cfg.out, cfg)) is not None
+        what_now = f"resume from its checkpoint (step {st.step} reached)" if resumable else "start again"
+        lines.append(f"{st.name}: {what_now}" + (f"; it failed: {st.error}" if st.state == "failed" else ""))
+    if p.population > 1:
+        todo = [c for c in p.configs if run_status(p.out, run_name(c), c.total_steps).state not in ("done", "running")]
+        for unit in populations(todo, p.population):
+            if len(unit) > 1:
+                lines.append(f"one population, in one process: {', '.join(run_name(c) for c in unit)}")
+    lines.append(f"{len(p.configs)} runs into {p.out}")
+    return "\n".join(lines)
+
+
+def run(
+    p: Plan,
+    *,
+    backend: Backend = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    gpus_per_run: float = 0.0,
+    report: Callable[[str], None] | None = None,
+) -> SweepResult:
+    """Train every run of the plan not yet done: finished runs are skipped, unfinished ones resumed."""
+    say = report or (lambda line: print(f"[dpsac sweep] {line}", file=sys.stderr, flush=True))
+    check_backend(backend, workers, address, gpus_per_run)
+    ray = _ray_connect(address) if backend == "ray" else None  # a cluster out of reach: nothing written yet
+    try:
+        return _sweep(p, ray, workers, gpus_per_run, say)
+    finally:
+        if ray is not None:
+            ray.shutdown()
+
+
+def _sweep(p: Plan, ray: Any, workers: int | None, gpus_per_run: float, say: Callable[[str], None]) -> SweepResult:
+    sweep_id = f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
+    _update_manifest(p)
+    backend = "local" if ray is None else "ray"
+    extra = {"population": p.population} if p.population > 1 else {}
+    log_event(p.records, "sweep-start", sweep=sweep_id, runs=len(p.configs), backend=backend, argv=sys.argv, **extra)
+
+    todo: list[Config] = []
+    outcomes: list[Outcome] = []
+    for cfg in p.configs:
+        st = run_status(p.out, run_name(cfg), cfg.total_steps)
+        if st.state == "done":
+            outcomes.append(Outcome(st.name, "skipped", step=st.step, last_eval=st.last_eval))
+            log_event(p.records, "skip", sweep=sweep_id, run=st.name, step=st.step)
+        elif st.state == "running":
+            outcomes.append(Outcome(st.name, "busy", error="another process is training it"))
+        else:
+            todo.append(cfg)
+    units = populations(todo, p.population)  # over the runs still to train, so that a rerun fills populations
+    together = f", in {len(units)} processes (populations of up to {p.population} seeds)" if p.population > 1 else ""
+    say(f"{len(p.configs)} runs: {len(outcomes)} done or running elsewhere, {len(todo)} to train{together}")
+    if ray is not None:
+        outcomes += _run_ray(ray, units, sweep_id, p.cpus_per_run, gpus_per_run, say)
+    else:
+        outcomes += _run_local(units, sweep_id, core_slots(workers, p.cpus_per_run), say)
+    result = SweepResult(p.out, tuple(outcomes))
+    log_event(p.records, "sweep-end", sweep=sweep_id, **{r: result.count(r) for r in get_args(Result)})
+    return result
+
+
+__all__ = [
+    "BACKENDS",
+    "ERROR_FILE",
+    "GRID_KEYS",
+    "PRESETS",
+    "SWEEP_DIR",
+    "Backend",
+    "Outcome",
+    "Plan",
+    "Result",
+    "RunState",
+    "RunStatus",
+    "SweepResult",
+    "Variant",
+    "check_backend",
+    "check_key",
+    "describe",
+    "format_status",
+    "log_event",
+    "parse_assignment",
+    "parse_overrides",
+    "parse_value",
+    "parse_variant",
+    "plan",
+    "populations",
+    "read_events",
+    "run",
+    "run_name",
+    "run_status",
+    "run_unit",
+    "statuses",
+]

@@ -1,0 +1,197 @@
+"""The sweep's records beside its runs: names, the manifest, events, locks, logs, and each run's status."""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Literal, get_args
+
+from dpsac import runs
+from dpsac.config import Config, ConfigError
+
+if TYPE_CHECKING:
+    from dpsac.sweep.grid import Plan
+
+SWEEP_DIR = "_sweep"
+ERROR_FILE = "error.txt"
+
+
+def run_name(cfg: Config) -> str:
+    """``<env>/<label>/seed_<k>``: the run directory relative to the sweep's out."""
+    return runs.run_dir_for(cfg.out, cfg).relative_to(cfg.out).as_posix()
+
+
+def _log_path(records: Path, name: str) -> Path:
+    return records / "logs" / f"{_record_name(name)}.log"
+
+
+# --- the sweep's records
+
+
+def _now() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%S%z")
+
+
+def _record_name(name: str) -> str:
+    return name.replace("/", "__")
+
+
+def log_event(records: Path, event: str, **fields: Any) -> None:
+    """Append one JSON line; a single O_APPEND write, so lines from concurrent workers never interleave."""
+    records.mkdir(parents=True, exist_ok=True)
+    line = json.dumps({"time": _now(), "event": event, **fields}) + "\n"
+    fd = os.open(records / "events.jsonl", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+    try:
+        os.write(fd, line.encode())
+    finally:
+        os.close(fd)
+
+
+def read_events(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    path = Path(out) / SWEEP_DIR / "events.jsonl"
+    if not path.exists():
+        return []
+    return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+
+
+def _update_manifest(p: Plan) -> None:
+    path = p.records / "manifest.json"
+    manifest: dict[str, Any] = {"runs": {}}
+    with contextlib.suppress(OSError, ValueError):
+        manifest = runs.read_json(path)
+    for cfg in p.configs:
+        manifest["runs"][run_name(cfg)] = {
+            "env": cfg.env,
+            "label": cfg.run_label,
+            "algo": cfg.algo,
+            "seed": cfg.seed,
+            "total_steps": cfg.total_steps,
+        }
+    p.records.mkdir(parents=True, exist_ok=True)
+    runs.atomic_write_json(path, manifest)
+
+
+@contextlib.contextmanager
+def _run_lock(records: Path, name: str) -> Iterator[bool]:
+    """Hold the run's lock while training it; yields False if another process holds it.
+
+    flock, because the kernel releases it when its holder dies, even by SIGKILL: no stale lock to clean up.
+    """
+    path = records / "locks" / f"{_record_name(name)}.lock"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        yield True
+    finally:
+        os.close(fd)
+
+
+def _lock_held(records: Path, name: str) -> bool:
+    path = records / "locks" / f"{_record_name(name)}.lock"
+    if not path.exists():
+        return False
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    finally:
+        os.close(fd)
+    return False
+
+
+# --- one run's state
+
+
+RunState = Literal["done", "running", "interrupted", "failed", "pending"]
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    name: str
+    state: RunState
+    step: int
+    total_steps: int | None
+    last_eval: float | None
+    error: str | None = None
+
+
+def _read_status(run_dir: Path) -> dict[str, Any]:
+    with contextlib.suppress(OSError, ValueError):
+        status = runs.read_json(run_dir / "status.json")
+        if isinstance(status, dict):
+            return status
+    return {}
+
+
+def _first_line(text: str | None) -> str | None:
+    return text.strip().splitlines()[0] if text and text.strip() else None
+
+
+def run_status(out: Path, name: str, total_steps: int | None = None) -> RunStatus:
+    """done / running / interrupted (stopped, resumable) / failed / pending, from the files alone.
+
+    ``total_steps`` is what the sweep asks for; a run done at fewer steps is resumable, not done.
+    """
+    run_dir = out / name
+    status = _read_status(run_dir)
+    state = status.get("state")
+    step = int(status.get("step") or 0)
+    total = total_steps if total_steps is not None else status.get("total_steps")
+    error_path = run_dir / ERROR_FILE
+    last_eval = status.get("last_eval")
+
+    def make(s: RunState, error: str | None = None) -> RunStatus:
+        return RunStatus(name, s, step, total, last_eval, error)
+
+    if _lock_held(out / SWEEP_DIR, name):
+        return make("running")
+    if state == "done" and (total is None or step >= total):
+        return make("done")
+    if error_path.exists() or state in ("failed", "diverged"):
+        text = error_path.read_text() if error_path.exists() else None
+        return make("failed", _first_line(text) or status.get("error") or str(state))
+    if status or runs.find_checkpoint(run_dir) is not None:
+        return make("interrupted")
+    return make("pending")
+
+
+def statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
+    """Every run a sweep planned into ``out`` and every run directory found there, sorted by name."""
+    root = Path(out)
+    if not root.is_dir():
+        raise ConfigError(f"status: {str(root)!r} is not a directory")
+    planned: dict[str, int | None] = {}
+    with contextlib.suppress(OSError, ValueError):
+        manifest = runs.read_json(root / SWEEP_DIR / "manifest.json")
+        planned = {k: v.get("total_steps") for k, v in manifest["runs"].items()}
+    for path in root.glob("*/*/seed_*"):
+        if path.is_dir() and path.parent.parent.name != SWEEP_DIR:
+            planned.setdefault(path.relative_to(root).as_posix(), None)
+    return [run_status(root, name, total) for name, total in sorted(planned.items())]
+
+
+def format_status(rows: Sequence[RunStatus]) -> str:
+    if not rows:
+        return "no runs"
+    width = max(len(r.name) for r in rows)
+    lines = [f"{'run':<{width}}  {'state':<11}  {'step':>17}  {'last eval':>10}"]
+    for r in rows:
+        total = "?" if r.total_steps is None else str(r.total_steps)
+        ev = "-" if r.last_eval is None else f"{r.last_eval:.1f}"
+        line = f"{r.name:<{width}}  {r.state:<11}  {f'{r.step}/{total}':>17}  {ev:>10}"
+        lines.append(line + (f"  {r.error}" if r.error else ""))
+    counts = {s: sum(r.state == s for r in rows) for s in get_args(RunState)}
+    lines.append(f"{len(rows)} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
+    return "\n".join(lines)
