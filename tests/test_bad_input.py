@@ -116,6 +116,12 @@ MATRIX: list[tuple[list[str], str]] = [
     (["sweep", *TINY_SWEEP, "--impls", "sb3", "sb3"], "impls repeats sb3: give each once"),
     (["sweep", "--algos", "dpsac", "--envs", "Hopper-v5", "--seeds", "0", "--impls", "sb3"], "impl=sb3 is invalid"),
     (["sweep", *TINY_SWEEP, "--set", "impl=sb3"], "impl is set by the sweep's --impls"),
+    (["sweep", *TINY_SWEEP, "--backend", "slurm", "--slurm-time", "soon"], "slurm_time='soon' is invalid"),
+    (["sweep", *TINY_SWEEP, "--backend", "slurm", "--slurm-mem", "lots"], "slurm_mem='lots' is invalid"),
+    (["sweep", *TINY_SWEEP, "--backend", "slurm", "--slurm-array-parallelism", "0"], "slurm_array_parallelism=0"),
+    (["sweep", *TINY_SWEEP, "--backend", "slurm", "--slurm-option", "qos"], "--slurm-option 'qos' is invalid"),
+    (["sweep", *TINY_SWEEP, "--backend", "slurm", "--gpus-per-run", "0.5"], "must be a whole number of GPUs"),
+    (["sweep", *TINY_SWEEP, "--wait"], "the --slurm-* options and --wait are for --backend slurm"),
     (["report", "{empty_runs}", "--compare", "sac"], "--compare 'sac' is invalid: must be A:B"),
     (["sweep", "--algos", "sac", "--envs", "NoSuch-v0", "--seeds", "0"], "env='NoSuch-v0' is invalid"),
     (["sweep", "--algos", "sac", "--envs", "Hopper-v5", "CartPole-v1", "--seeds", "0"], "continuous Box action"),
@@ -173,3 +179,25 @@ def test_bad_input(
 def test_the_matrix_is_large() -> None:
     commands = {argv[0] for argv, _ in MATRIX}
     assert len(MATRIX) >= 25 and commands == {"train", "eval", "sweep", "report", "bench"}
+
+
+@pytest.mark.parametrize("missing", ["submitit", "sbatch"])
+def test_slurm_without_its_tools_is_one_line(
+    missing: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    import importlib.util
+
+    if missing == "submitit":
+        find_spec = importlib.util.find_spec
+        monkeypatch.setattr(
+            importlib.util, "find_spec", lambda name, *a: None if name == "submitit" else find_spec(name)
+        )
+        message = "needs submitit, which is not installed: pip install 'dpsac[slurm]'"
+    else:
+        monkeypatch.setenv("PATH", str(tmp_path / "empty"))  # no Slurm commands anywhere
+        message = "needs Slurm's commands on the PATH; sbatch, squeue, scontrol not found there"
+    out = tmp_path / "out"
+    assert main(["sweep", *TINY_SWEEP, "--out", str(out), "--backend", "slurm"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and message in err, err
+    assert not out.exists()

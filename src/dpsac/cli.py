@@ -208,7 +208,8 @@ def _add_sweep_parser(sub: Any) -> None:
         "--backend",
         choices=BACKENDS,
         default="local",
-        help="local: worker processes on this machine (default); ray: one Ray task per run (pip install 'dpsac[ray]')",
+        help="local: worker processes on this machine (default); ray: one Ray task per run (pip install "
+        "'dpsac[ray]'); slurm: one Slurm job per run, as a job array (pip install 'dpsac[slurm]')",
     )
     where.add_argument(
         "--workers",
@@ -221,7 +222,12 @@ def _add_sweep_parser(sub: Any) -> None:
         default=1,
         help="cores and XLA threads of each run; local workers are pinned to their cores (default: 1)",
     )
-    where.add_argument("--gpus-per-run", type=float, default=0.0, help="ray: GPUs per run, fractions too (default: 0)")
+    where.add_argument(
+        "--gpus-per-run",
+        type=float,
+        default=0.0,
+        help="ray: GPUs per run, fractions too; slurm: whole GPUs per job (default: 0)",
+    )
     where.add_argument(
         "--population",
         type=int,
@@ -236,6 +242,30 @@ def _add_sweep_parser(sub: Any) -> None:
     where.add_argument(
         "--address",
         help="ray: the cluster to join, e.g. auto or HOST:6379 (default: start a private Ray on 127.0.0.1)",
+    )
+    sl = sw.add_argument_group("slurm (--backend slurm)")
+    sl.add_argument("--slurm-partition", metavar="NAME", help="the partition of the jobs (default: Slurm's default)")
+    sl.add_argument(
+        "--slurm-time",
+        metavar="TIME",
+        help="each job's time limit in Slurm's --time formats, e.g. 90 (minutes), 12:00:00, 1-12 (default: "
+        "1-00:00:00); a job near its limit checkpoints its runs and requeues itself",
+    )
+    sl.add_argument("--slurm-mem", metavar="SIZE", help="memory per job, e.g. 8G (default: the partition's)")
+    sl.add_argument(
+        "--slurm-array-parallelism", type=int, metavar="N", help="at most N jobs of the array at once (default: all)"
+    )
+    sl.add_argument(
+        "--slurm-option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other sbatch option, without its dashes, e.g. --slurm-option qos=high --slurm-option account=rl",
+    )
+    sl.add_argument(
+        "--wait",
+        action="store_true",
+        help="wait for the jobs to end and report each run (default: return once submitted)",
     )
     look = sw.add_argument_group("looking, without training")
     look.add_argument(
@@ -406,6 +436,23 @@ def cmd_export(ns: argparse.Namespace) -> int:
     return 0
 
 
+def _slurm_options(ns: argparse.Namespace) -> Any:
+    """SlurmOptions from the --slurm-* flags and --wait, or None where none was given (and not --backend slurm)."""
+    from dpsac.sweep.slurm import SlurmOptions, parse_option
+
+    given = [ns.slurm_partition, ns.slurm_time, ns.slurm_mem, ns.slurm_array_parallelism, ns.slurm_option, ns.wait]
+    if ns.backend != "slurm" and not any(v for v in given):
+        return None
+    return SlurmOptions(
+        partition=ns.slurm_partition,
+        time=ns.slurm_time or SlurmOptions.time,
+        mem=ns.slurm_mem,
+        array_parallelism=ns.slurm_array_parallelism,
+        options=dict(parse_option(o) for o in ns.slurm_option),
+        wait=ns.wait,
+    )
+
+
 def cmd_sweep(ns: argparse.Namespace) -> int:
     from dpsac import sweep
 
@@ -424,7 +471,13 @@ def cmd_sweep(ns: argparse.Namespace) -> int:
         cpus_per_run=ns.cpus_per_run,
         population=ns.population,
     )
-    where = dict(backend=ns.backend, workers=ns.workers, address=ns.address, gpus_per_run=ns.gpus_per_run)
+    where = dict(
+        backend=ns.backend,
+        workers=ns.workers,
+        address=ns.address,
+        gpus_per_run=ns.gpus_per_run,
+        slurm=_slurm_options(ns),
+    )
     sweep.check_backend(**where)
     if ns.dry_run:
         print(sweep.describe(plan))

@@ -724,7 +724,8 @@ def train_population(
 
 @contextlib.contextmanager
 def _deferred_signals(trainer: Trainer) -> Iterator[None]:
-    """SIGTERM (a pre-empted node) and a first Ctrl-C ask the run to checkpoint and stop after its current step.
+    """SIGTERM (a pre-empted node), SIGUSR2 (what a Slurm job is sent before its time limit or pre-emption, with
+    ``--signal``) and a first Ctrl-C ask the run to checkpoint and stop after its current step.
 
     A second Ctrl-C interrupts at once. Outside the main thread signals cannot be caught; nothing is changed.
     """
@@ -740,7 +741,8 @@ def _deferred_signals(trainer: Trainer) -> Iterator[None]:
         trainer.signal = signum
         log.warning("%s received: stopping after the current step", signal.Signals(signum).name)
 
-    previous = {s: signal.signal(s, handler) for s in (signal.SIGTERM, signal.SIGINT)}
+    caught = [signal.SIGTERM, signal.SIGINT, *([signal.SIGUSR2] if hasattr(signal, "SIGUSR2") else [])]
+    previous = {s: signal.signal(s, handler) for s in caught}
     try:
         yield
     finally:

@@ -27,10 +27,11 @@ import uuid
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal, get_args
+from typing import Literal, get_args
 
 from dpsac import runs
 from dpsac.config import Config, ConfigError
+from dpsac.sweep.backend import Runner
 from dpsac.sweep.grid import (
     GRID_KEYS,
     PRESETS,
@@ -44,8 +45,8 @@ from dpsac.sweep.grid import (
     plan,
     populations,
 )
-from dpsac.sweep.local import _run_local, core_slots
-from dpsac.sweep.ray import _check_ray_installed, _ray_connect, _run_ray
+from dpsac.sweep.local import LocalRunner
+from dpsac.sweep.ray import RayRunner, _check_ray_installed, _ray_connect
 from dpsac.sweep.records import (
     ERROR_FILE,
     SWEEP_DIR,
@@ -59,9 +60,10 @@ from dpsac.sweep.records import (
     run_status,
     statuses,
 )
+from dpsac.sweep.slurm import SlurmOptions, SlurmRunner, check_slurm
 from dpsac.sweep.unit import Outcome, Result, run_unit
 
-Backend = Literal["local", "ray"]
+Backend = Literal["local", "ray", "slurm"]
 BACKENDS: tuple[str, ...] = get_args(Backend)
 
 # --- the sweep
@@ -87,7 +89,8 @@ class SweepResult:
             "skipped": "already done (skipped)",
             "failed": "failed",
             "interrupted": "interrupted",
-            "busy": "being trained by another process",
+            "busy": "being trained by another process (or queued in Slurm)",
+            "submitted": "submitted to Slurm (follow them with dpsac sweep --status)",
         }
         parts = [f"{self.count(r)} {text}" for r, text in labels.items() if self.count(r) or r in ("done", "failed")]
         lines = [f"sweep of {len(self.outcomes)} runs into {self.out}: " + ", ".join(parts)]
@@ -100,7 +103,11 @@ class SweepResult:
 
 
 def check_backend(
-    backend: str = "local", workers: int | None = None, address: str | None = None, gpus_per_run: float = 0.0
+    backend: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    gpus_per_run: float = 0.0,
+    slurm: SlurmOptions | None = None,
 ) -> None:
     """ConfigError for options that do not fit the backend, or for Ray where it is not installed."""
     if backend not in BACKENDS:
@@ -110,11 +117,17 @@ def check_backend(
     if not (isinstance(gpus_per_run, int | float) and gpus_per_run >= 0):
         raise ConfigError(f"gpus_per_run={gpus_per_run!r} is invalid: must be a non-negative number")
     if backend == "local" and (address is not None or gpus_per_run):
-        raise ConfigError("--address and --gpus-per-run are for --backend ray")
-    if backend == "ray" and workers is not None:
-        raise ConfigError("--workers is for --backend local (Ray places runs by their --cpus-per-run)")
+        raise ConfigError("--address and --gpus-per-run are for --backend ray or slurm")
+    if backend != "local" and workers is not None:
+        raise ConfigError(f"--workers is for --backend local ({backend} places runs by their --cpus-per-run)")
+    if backend != "ray" and address is not None:
+        raise ConfigError("--address is for --backend ray")
+    if backend != "slurm" and slurm is not None:
+        raise ConfigError("the --slurm-* options and --wait are for --backend slurm")
     if backend == "ray":
         _check_ray_installed()
+    if backend == "slurm":
+        check_slurm(slurm or SlurmOptions(), gpus_per_run)
 
 
 def describe(p: Plan) -> str:
@@ -145,23 +158,30 @@ def run(
     workers: int | None = None,
     address: str | None = None,
     gpus_per_run: float = 0.0,
+    slurm: SlurmOptions | None = None,
     report: Callable[[str], None] | None = None,
 ) -> SweepResult:
     """Train every run of the plan not yet done: finished runs are skipped, unfinished ones resumed."""
     say = report or (lambda line: print(f"[dpsac sweep] {line}", file=sys.stderr, flush=True))
-    check_backend(backend, workers, address, gpus_per_run)
+    check_backend(backend, workers, address, gpus_per_run, slurm)
     ray = _ray_connect(address) if backend == "ray" else None  # a cluster out of reach: nothing written yet
+    runner: Runner
+    if ray is not None:
+        runner = RayRunner(ray, p.cpus_per_run, gpus_per_run)
+    elif backend == "slurm":
+        runner = SlurmRunner(slurm or SlurmOptions(), p.out, p.cpus_per_run, gpus_per_run)
+    else:
+        runner = LocalRunner(workers, p.cpus_per_run)
     try:
-        return _sweep(p, ray, workers, gpus_per_run, say)
+        return _sweep(p, runner, backend, say)
     finally:
         if ray is not None:
             ray.shutdown()
 
 
-def _sweep(p: Plan, ray: Any, workers: int | None, gpus_per_run: float, say: Callable[[str], None]) -> SweepResult:
+def _sweep(p: Plan, runner: Runner, backend: str, say: Callable[[str], None]) -> SweepResult:
     sweep_id = f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
     _update_manifest(p)
-    backend = "local" if ray is None else "ray"
     extra = {"population": p.population} if p.population > 1 else {}
     log_event(p.records, "sweep-start", sweep=sweep_id, runs=len(p.configs), backend=backend, argv=sys.argv, **extra)
 
@@ -179,10 +199,7 @@ def _sweep(p: Plan, ray: Any, workers: int | None, gpus_per_run: float, say: Cal
     units = populations(todo, p.population)  # over the runs still to train, so that a rerun fills populations
     together = f", in {len(units)} processes (populations of up to {p.population} seeds)" if p.population > 1 else ""
     say(f"{len(p.configs)} runs: {len(outcomes)} done or running elsewhere, {len(todo)} to train{together}")
-    if ray is not None:
-        outcomes += _run_ray(ray, units, sweep_id, p.cpus_per_run, gpus_per_run, say)
-    else:
-        outcomes += _run_local(units, sweep_id, core_slots(workers, p.cpus_per_run), say)
+    outcomes += runner.train(units, sweep_id, say)
     result = SweepResult(p.out, tuple(outcomes))
     log_event(p.records, "sweep-end", sweep=sweep_id, **{r: result.count(r) for r in get_args(Result)})
     return result
@@ -200,6 +217,8 @@ __all__ = [
     "Result",
     "RunState",
     "RunStatus",
+    "Runner",
+    "SlurmOptions",
     "SweepResult",
     "Variant",
     "check_backend",

@@ -106,3 +106,13 @@ def _run_local(
     finally:
         signal.signal(signal.SIGTERM, previous)
     return outcomes
+
+
+class LocalRunner:
+    """Each unit in a worker process of its own, one per slot of cores (``core_slots``)."""
+
+    def __init__(self, workers: int | None, cpus_per_run: int) -> None:
+        self.slots = core_slots(workers, cpus_per_run)
+
+    def train(self, units: Sequence[list[Config]], sweep_id: str, report: Callable[[str], None]) -> list[Outcome]:
+        return _run_local(units, sweep_id, self.slots, report)

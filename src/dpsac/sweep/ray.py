@@ -78,3 +78,13 @@ def _run_ray(
         outcomes.extend(Outcome(run_name(c), "interrupted") for unit in pending.values() for c in unit)
         report("stopping: rerun the same command to continue")
     return outcomes
+
+
+class RayRunner:
+    """Each unit one Ray task; the connection is made (and shut down) by the sweep."""
+
+    def __init__(self, ray: Any, cpus_per_run: int, gpus_per_run: float) -> None:
+        self.ray, self.cpus, self.gpus = ray, cpus_per_run, gpus_per_run
+
+    def train(self, units: Sequence[list[Config]], sweep_id: str, report: Callable[[str], None]) -> list[Outcome]:
+        return _run_ray(self.ray, units, sweep_id, self.cpus, self.gpus, report)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import fcntl
 import json
 import os
@@ -125,6 +126,7 @@ class RunStatus:
     total_steps: int | None
     last_eval: float | None
     error: str | None = None
+    slurm: str | None = None  # the state of the run's last Slurm job, e.g. "RUNNING (job 1234_0)"
 
 
 def _read_status(run_dir: Path) -> dict[str, Any]:
@@ -179,7 +181,11 @@ def statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
     for path in root.glob("*/*/seed_*"):
         if path.is_dir() and path.parent.parent.name != SWEEP_DIR:
             planned.setdefault(path.relative_to(root).as_posix(), None)
-    return [run_status(root, name, total) for name, total in sorted(planned.items())]
+    rows = [run_status(root, name, total) for name, total in sorted(planned.items())]
+    from dpsac.sweep.slurm import run_job_states  # where a Slurm sweep wrote into root: its jobs' states
+
+    jobs = run_job_states(root)
+    return [dataclasses.replace(r, slurm=jobs[r.name]) if r.name in jobs else r for r in rows]
 
 
 def format_status(rows: Sequence[RunStatus]) -> str:
@@ -191,7 +197,7 @@ def format_status(rows: Sequence[RunStatus]) -> str:
         total = "?" if r.total_steps is None else str(r.total_steps)
         ev = "-" if r.last_eval is None else f"{r.last_eval:.1f}"
         line = f"{r.name:<{width}}  {r.state:<11}  {f'{r.step}/{total}':>17}  {ev:>10}"
-        lines.append(line + (f"  {r.error}" if r.error else ""))
+        lines.append(line + (f"  slurm: {r.slurm}" if r.slurm else "") + (f"  {r.error}" if r.error else ""))
     counts = {s: sum(r.state == s for r in rows) for s in get_args(RunState)}
     lines.append(f"{len(rows)} runs: " + ", ".join(f"{n} {s}" for s, n in counts.items()))
     return "\n".join(lines)

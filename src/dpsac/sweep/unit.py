@@ -9,6 +9,7 @@ import logging
 import os
 import platform
 import re
+import signal
 import sys
 import time
 import traceback
@@ -35,7 +36,8 @@ from dpsac.sweep.records import (
 # --- one run, in a process of its own
 
 
-Result = Literal["done", "skipped", "failed", "interrupted", "busy"]
+# submitted: handed to a scheduler (Slurm) that trains it later; the sweep returned without waiting
+Result = Literal["done", "skipped", "failed", "interrupted", "busy", "submitted"]
 
 
 @dataclass(frozen=True)
@@ -47,6 +49,7 @@ class Outcome:
     last_eval: float | None = None
     error: str | None = None
     seconds: float = 0.0
+    signal: str | None = None  # interrupted: the signal that stopped it (SIGUSR2 asks a Slurm job to requeue)
 
 
 def _take_over_process(log_path: Path, cores: list[int] | None) -> None:
@@ -258,7 +261,7 @@ def _member_end(
 
     DivergenceError: some members diverged (failed) and the others finished (done).
     """
-    from dpsac.train import DivergenceError
+    from dpsac.train import DivergenceError, Interrupted
 
     status = _read_status(run_dir)
     state, step, last_eval = status.get("state"), status.get("step"), status.get("last_eval")
@@ -266,8 +269,9 @@ def _member_end(
         log_event(records, "done", sweep=sweep_id, run=name, step=step, seconds=round(seconds, 1))
         return Outcome(name, "done", mode, step, last_eval, None, seconds)
     if state != "diverged" and (isinstance(e, KeyboardInterrupt) or state == "interrupted"):
-        log_event(records, "interrupted", sweep=sweep_id, run=name, step=step)
-        return Outcome(name, "interrupted", mode, step, last_eval, None, seconds)
+        by = signal.Signals(e.signum).name if isinstance(e, Interrupted) else None
+        log_event(records, "interrupted", sweep=sweep_id, run=name, step=step, **({"signal": by} if by else {}))
+        return Outcome(name, "interrupted", mode, step, last_eval, None, seconds, by)
     error = f"{type(e).__name__}: {e}"
     if state == "diverged":
         where = str(run_dir / "divergence.json")
