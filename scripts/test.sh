@@ -8,7 +8,7 @@ bash scripts/setup.sh
 export JAX_PLATFORMS=cpu
 # JAX's compilation cache and MuJoCo's files stay out of the working directory
 export DPSAC_CACHE_DIR="${DPSAC_CACHE_DIR:-$(mktemp -d -t dpsac-cache-XXXXXX)}"
-echo "== ruff"; .venv/bin/ruff check src tests benchmarks scripts
+echo "== ruff"; .venv/bin/ruff check src tests benchmarks scripts && .venv/bin/ruff format --check src tests benchmarks scripts
 echo "== mypy"; .venv/bin/mypy
 # the documentation site, built where it leaves nothing in the work tree: a warning or a broken link fails it
 # (not --quiet: it hides the warnings, and --strict then passes)
