@@ -101,12 +101,12 @@ def _given_noise(rsample: list[np.ndarray] = (), normal_: list[np.ndarray] = ())
     rs, nm = list(rsample), list(normal_)
 
     def fake_rsample(self: Any, sample_shape: Any = ()) -> Any:
-        eps = th.from_numpy(rs.pop(0))
+        eps = th.from_numpy(np.array(rs.pop(0)))
         assert eps.shape == self.loc.shape
         return self.loc + self.scale * eps
 
     def fake_normal_(self: Any, mean: float = 0.0, std: float = 1.0, **_: Any) -> Any:
-        eps = th.from_numpy(nm.pop(0))
+        eps = th.from_numpy(np.array(nm.pop(0)))
         assert eps.shape == self.shape
         with th.no_grad():
             return self.copy_(mean + std * eps)
@@ -157,7 +157,8 @@ def _setup(algo: str) -> tuple[Config, Any, Any, Any, Any]:
     return cfg, spaces, agent, state, model
 
 
-def test_sac_one_update_matches_stable_baselines3() -> None:
+def _sac_pair() -> tuple[Config, Any, Any, Any, Any]:
+    """Our SAC and SB3's from the same weights; SB3's critic Adam eps halved (module docstring)."""
     cfg, sp, agent, state, model = _setup("sac")
     a = sp.act_dim
     pol = state.policy
@@ -168,19 +169,41 @@ def test_sac_one_update_matches_stable_baselines3() -> None:
     _load_critic(model.critic, state.critic)
     _load_critic(model.critic_target, state.critic_targ)
     assert abs(float(model.log_ent_coef.detach()) - float(state.log_alpha[0])) < 1e-7  # the same initial alpha, 0.2
-    model.critic.optimizer.param_groups[0]["eps"] /= 2  # SB3's factor 0.5 on the critic loss (module docstring)
+    model.critic.optimizer.param_groups[0]["eps"] /= 2  # SB3's factor 0.5 on the critic loss
+    return cfg, sp, agent, state, model
 
-    batch = _batch(sp.obs_dim, a, seed=1)
-    # our update's draws, as it makes them: split(key, 3) -> (carry, next actions at s', actions at s)
-    _, k_next, k_pi = jax.random.split(state.key, 3)
-    eps_next = np.asarray(jax.random.normal(k_next, (1, B, a)))[0]
-    eps_pi = np.asarray(jax.random.normal(k_pi, (1, B, a)))[0]
 
-    new, metrics = jax.jit(agent.update)(state, {k: jnp.asarray(v) for k, v in batch.items()})
-    _feed(model, [batch])
-    with _given_noise(rsample=[eps_pi, eps_next]):  # SB3 samples at s first, then at s'
-        model.train(gradient_steps=1, batch_size=B)
-    logged = model.logger.name_to_value
+def _sac_updates(agent: Any, state: Any, model: Any, batches: list[dict[str, np.ndarray]]) -> tuple[Any, Any, Any]:
+    """The same updates through both: (our last state, our last metrics, SB3's last logged values)."""
+    update = jax.jit(agent.update)
+    _feed(model, batches)
+    metrics: Any = None
+    for batch in batches:
+        a = batch["act"].shape[1]
+        # our update's draws, as it makes them: split(key, 3) -> (carry, next actions at s', actions at s)
+        _, k_next, k_pi = jax.random.split(state.key, 3)
+        eps_next = np.asarray(jax.random.normal(k_next, (1, B, a)))[0]
+        eps_pi = np.asarray(jax.random.normal(k_pi, (1, B, a)))[0]
+        state, metrics = update(state, {k: jnp.asarray(v) for k, v in batch.items()})
+        with _given_noise(rsample=[eps_pi, eps_next]):  # SB3 samples at s first, then at s'
+            model.train(gradient_steps=1, batch_size=B)
+    return state, metrics, model.logger.name_to_value
+
+
+def _assert_sac_params(model: Any, new: Any, atol: float) -> None:
+    for i, q in enumerate(model.critic.q_networks):
+        _assert_mlp(_mlp_of(_linears(q)), new.critic, i, f"critic {i}", atol)
+        _assert_mlp(_mlp_of(_linears(model.critic_target.q_networks[i])), new.critic_targ, i, f"target {i}", atol)
+    _assert_mlp(_mlp_of(_linears(model.actor.latent_pi)), new.policy[:-1], 0, "policy", atol)
+    (hw, hb), (sw, sb) = _mlp_of([model.actor.mu, model.actor.log_std])
+    np.testing.assert_allclose(np.asarray(new.policy[-1]["w"][0]), np.concatenate([hw, sw], axis=1), atol=atol)
+    np.testing.assert_allclose(np.asarray(new.policy[-1]["b"][0]), np.concatenate([hb, sb]), atol=atol)
+    np.testing.assert_allclose(float(new.log_alpha[0]), float(model.log_ent_coef.detach()), atol=atol / 10)
+
+
+def test_sac_one_update_matches_stable_baselines3() -> None:
+    cfg, sp, agent, state, model = _sac_pair()
+    new, metrics, logged = _sac_updates(agent, state, model, [_batch(sp.obs_dim, sp.act_dim, seed=1)])
 
     np.testing.assert_allclose(float(metrics["critic_loss"]), 2 * logged["train/critic_loss"], rtol=1e-5)
     np.testing.assert_allclose(float(metrics["policy_loss"]), logged["train/actor_loss"], rtol=1e-5, atol=1e-5)
@@ -206,17 +229,43 @@ def test_sac_one_update_matches_stable_baselines3() -> None:
     _assert_close_rel(np.asarray(_adam_mu(new.alpha_opt)), alpha_mu, "temperature gradient")
 
     # every updated parameter; Adam's first step moves each by about lr, so 1e-6 is 0.3% of a step
-    atol = 1e-6
     moved = float(np.max(np.abs(np.asarray(new.critic[0]["w"]) - np.asarray(state.critic[0]["w"]))))
     assert moved > 0.5 * cfg.critic_lr, "the update did not move the critic: nothing was compared"
-    for i, lins in enumerate(critic_lin):
-        _assert_mlp(_mlp_of(lins), new.critic, i, f"critic {i}", atol)
-        _assert_mlp(_mlp_of([*_linears(model.critic_target.q_networks[i])]), new.critic_targ, i, f"target {i}", atol)
-    _assert_mlp(_mlp_of(actor_lin), new.policy[:-1], 0, "policy", atol)
+    _assert_sac_params(model, new, atol=1e-6)
+
+
+def test_sac_updates_stay_together_over_several_steps() -> None:
+    """Adam's bias correction past its first step, the moving temperature and targets: five updates in a row."""
+    cfg, sp, agent, state, model = _sac_pair()
+    batches = [_batch(sp.obs_dim, sp.act_dim, seed=s) for s in range(10, 15)]
+    new, metrics, logged = _sac_updates(agent, state, model, batches)
+    np.testing.assert_allclose(float(metrics["critic_loss"]), 2 * logged["train/critic_loss"], rtol=1e-4)
+    np.testing.assert_allclose(float(metrics["policy_loss"]), logged["train/actor_loss"], rtol=1e-4, atol=1e-5)
+    assert float(new.log_alpha[0]) < float(state.log_alpha[0]) - 4 * cfg.alpha_lr  # alpha moved, in 5 steps
+    # Adam amplifies float32 rounding where a gradient is near 0 (its step is g / (|g| + eps)): over 5 steps a
+    # handful of weights may part by a few percent of a step; all the others stay within 1e-6
+    ours = [np.asarray(x) for x in jax.tree.leaves((new.critic, new.critic_targ, new.policy))]
+    theirs = [np.asarray(x) for x in jax.tree.leaves((_torch_tree(model, "critic"), _torch_tree(model, "critic_target"),
+                                                       _torch_policy(model)))]  # fmt: skip
+    diffs = np.concatenate([np.abs(o - t).ravel() for o, t in zip(ours, theirs, strict=True)])
+    assert diffs.max() < 0.1 * cfg.actor_lr, f"a weight parted by {diffs.max():.2g}"
+    assert np.mean(diffs > 1e-6) < 1e-3, f"{np.mean(diffs > 1e-6):.2%} of the weights parted by more than 1e-6"
+    np.testing.assert_allclose(float(new.log_alpha[0]), float(model.log_ent_coef.detach()), atol=1e-6)
+
+
+def _torch_tree(model: Any, which: str) -> list[dict[str, np.ndarray]]:
+    """SB3's critic (or target) in our layout: [{"w": [2, in, out], "b": [2, out]}, ...]."""
+    nets = [_mlp_of(_linears(q)) for q in getattr(model, which).q_networks]
+    return [
+        {"w": np.stack([n[i][0] for n in nets]), "b": np.stack([n[i][1] for n in nets])} for i in range(len(nets[0]))
+    ]
+
+
+def _torch_policy(model: Any) -> list[dict[str, np.ndarray]]:
+    """SB3's actor in our layout, its mean and log-std heads as our one head."""
+    body = [{"w": w[None], "b": b[None]} for w, b in _mlp_of(_linears(model.actor.latent_pi))]
     (hw, hb), (sw, sb) = _mlp_of([model.actor.mu, model.actor.log_std])
-    np.testing.assert_allclose(np.asarray(new.policy[-1]["w"][0]), np.concatenate([hw, sw], axis=1), atol=atol)
-    np.testing.assert_allclose(np.asarray(new.policy[-1]["b"][0]), np.concatenate([hb, sb]), atol=atol)
-    np.testing.assert_allclose(float(new.log_alpha[0]), float(model.log_ent_coef.detach()), atol=1e-7)
+    return [*body, {"w": np.concatenate([hw, sw], axis=1)[None], "b": np.concatenate([hb, sb])[None]}]
 
 
 def test_td3_two_updates_match_stable_baselines3() -> None:
