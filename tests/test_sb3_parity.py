@@ -33,11 +33,11 @@ import torch as th
 from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
-from dpsac import Config, runs, train
+from dpsac import Config, load_policy, runs, train
 from dpsac.agents import make_agent
 from dpsac.config import ConfigError, resolve
 from dpsac.envs import make_env
-from dpsac.sb3 import sb3_model
+from dpsac.sb3 import policy_layers, sb3_model
 from dpsac.train import episode_seed
 
 B = 64  # minibatch
@@ -246,7 +246,7 @@ def test_sac_updates_stay_together_over_several_steps() -> None:
     # handful of weights may part by a few percent of a step; all the others stay within 1e-6
     ours = [np.asarray(x) for x in jax.tree.leaves((new.critic, new.critic_targ, new.policy))]
     theirs = [np.asarray(x) for x in jax.tree.leaves((_torch_tree(model, "critic"), _torch_tree(model, "critic_target"),
-                                                       _torch_policy(model)))]  # fmt: skip
+                                                       policy_layers(model)))]  # fmt: skip
     diffs = np.concatenate([np.abs(o - t).ravel() for o, t in zip(ours, theirs, strict=True)])
     assert diffs.max() < 0.1 * cfg.actor_lr, f"a weight parted by {diffs.max():.2g}"
     assert np.mean(diffs > 1e-6) < 1e-3, f"{np.mean(diffs > 1e-6):.2%} of the weights parted by more than 1e-6"
@@ -259,13 +259,6 @@ def _torch_tree(model: Any, which: str) -> list[dict[str, np.ndarray]]:
     return [
         {"w": np.stack([n[i][0] for n in nets]), "b": np.stack([n[i][1] for n in nets])} for i in range(len(nets[0]))
     ]
-
-
-def _torch_policy(model: Any) -> list[dict[str, np.ndarray]]:
-    """SB3's actor in our layout, its mean and log-std heads as our one head."""
-    body = [{"w": w[None], "b": b[None]} for w, b in _mlp_of(_linears(model.actor.latent_pi))]
-    (hw, hb), (sw, sb) = _mlp_of([model.actor.mu, model.actor.log_std])
-    return [*body, {"w": np.concatenate([hw, sw], axis=1)[None], "b": np.concatenate([hb, sb])[None]}]
 
 
 def test_td3_two_updates_match_stable_baselines3() -> None:
@@ -496,6 +489,9 @@ def test_an_sb3_run_is_a_dpsac_run_directory_that_a_sweep_skips_when_done(tmp_pa
     assert (status["state"], status["step"], status["impl"]) == ("done", 300, "sb3")
     saved = runs.read_json(run_dir / "config.json")
     assert saved["config"]["impl"] == "sb3" and saved["versions"]["stable-baselines3"] and saved["versions"]["torch"]
+    policy = load_policy(run_dir)  # SB3's final actor, in dpsac's policy format
+    assert (policy.meta["kind"], policy.meta["hidden"], policy.meta["step"]) == ("deterministic", [16, 16], 300)
+    assert policy.layers[0][0].shape == (1, 11, 16) and np.all(np.abs(policy(np.zeros(11, np.float32))) <= 1.0)
     (found,) = load_runs(tmp_path)
     assert (found.label, found.algo, found.finished, list(found.steps)) == ("sb3-td3", "td3", True, [150, 300])
 

@@ -2,7 +2,8 @@
 
 The parity check of dpsac's agents: the same configuration trains SB3's implementation, and its runs are
 evaluated by dpsac's own protocol (the same evaluation seeds, episodes and steps) into the same files
-(``config.json``, ``status.json``, ``eval.csv``), so that ``dpsac report`` draws them beside ours.
+(``config.json``, ``status.json``, ``eval.csv``, and the final ``policy.safetensors``), so that ``dpsac report``
+draws them beside ours and ``dpsac eval`` runs their policies.
 ``sb3_model`` is the one place where dpsac's settings are mapped to SB3's; what cannot be mapped is
 refused there (``check_sb3``), before anything is written. Needs the ``[bench]`` extra.
 
@@ -24,6 +25,7 @@ from dpsac import runs
 from dpsac.config import Config, ConfigError
 from dpsac.envs import make_env
 from dpsac.evaluate import EVAL_COLUMNS, eval_row, eval_seed, run_episodes
+from dpsac.policy import save_agent_policy
 
 log = logging.getLogger("dpsac")
 
@@ -87,6 +89,24 @@ def sb3_model(cfg: Config, env: Any) -> Any:
     )
 
 
+def policy_layers(model: Any) -> list[dict[str, np.ndarray]]:
+    """SB3's deterministic policy in dpsac's layout (``{"w": [1, in, out], "b": [1, out]}`` per layer), for
+    ``policy.safetensors``: SAC's separate mean and log-std heads become our one head of 2 x dim(A) outputs."""
+    import torch
+
+    def linears(module: Any) -> list[Any]:
+        return [m for m in module.modules() if isinstance(m, torch.nn.Linear)]
+
+    def layer(*heads: Any) -> dict[str, np.ndarray]:
+        w = np.concatenate([h.weight.detach().cpu().numpy().T for h in heads], axis=1)
+        b = np.concatenate([h.bias.detach().cpu().numpy() for h in heads])
+        return {"w": w[None], "b": b[None]}
+
+    if hasattr(model.actor, "latent_pi"):  # SAC: latent layers, then mean | log_std
+        return [layer(h) for h in linears(model.actor.latent_pi)] + [layer(model.actor.mu, model.actor.log_std)]
+    return [layer(h) for h in linears(model.actor.mu)]  # TD3: tanh(mu(s))
+
+
 def train_sb3(cfg: Config, run_dir: Path) -> None:
     """Train SB3's agent for ``cfg`` into ``run_dir`` (its config.json already written): eval.csv by dpsac's
     protocol at every ``eval_every`` steps and at the end, status.json as a dpsac run keeps it."""
@@ -95,7 +115,7 @@ def train_sb3(cfg: Config, run_dir: Path) -> None:
 
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
-    env, _ = make_env(cfg.env, cfg.seed)
+    env, spaces = make_env(cfg.env, cfg.seed)
     eval_env, _ = make_env(cfg.env)
     model = sb3_model(cfg, env)
     eval_log = runs.CSVLog(run_dir / "eval.csv", EVAL_COLUMNS)
@@ -151,4 +171,6 @@ def train_sb3(cfg: Config, run_dir: Path) -> None:
         eval_log.close()
         env.close()
         eval_env.close()
+    # the final policy as a dpsac run's: load_policy, dpsac eval and dpsac export read it
+    save_agent_policy(run_dir, cfg, spaces, policy_layers(model), int(model.num_timesteps))
     write_status("done", int(model.num_timesteps))
