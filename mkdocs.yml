@@ -25,6 +25,7 @@ nav:
       - Sweeps and reports: experiments.md
       - A scaled reproduction: reproduction/README.md
       - "Parity with Stable-Baselines3: the audit": parity.md
+      - "Parity with Stable-Baselines3: the learning curves": parity/README.md
   - Reliability: reliability.md
   - Speed: speed.md
   - Reference:
@@ -36,9 +37,9 @@ nav:
 not_in_nav: |
   /reproduction/table.md
   /reproduction/aggregate.md
-
-hooks:
-  - scripts/docs_hooks.py
+  /parity/table.md
+  /parity/aggregate.md
+  /parity/compare.md
 
 markdown_extensions:
   - admonition
