@@ -28,5 +28,25 @@ for task in $TASKS; do
   [ "$rc" != 130 ] || exit 130  # interrupted: the same command goes on
   [ "$rc" = 0 ] || echo "parity: some runs of $task failed; see: $DPSAC sweep --status $OUT" >&2
 done
+# the report reads the complete seeds only (all four runs of the seed done), linked into one root, so that an
+# unfinished seed does not cut every curve short
+root="$OUT/report-root"
+rm -rf "$root"
+mkdir -p "$root"
+ln -s "$OUT/_sweep" "$root/_sweep"
+for task in $TASKS; do
+  for seed in $SEEDS; do
+    labels=(sac sb3-sac td3 sb3-td3)
+    complete=1
+    for label in "${labels[@]}"; do
+      grep -qs '"state": "done"' "$OUT/$task/$label/seed_$seed/status.json" || complete=0
+    done
+    [ "$complete" = 1 ] || { echo "parity: $task seed $seed is not complete yet; left out of the report" >&2; continue; }
+    for label in "${labels[@]}"; do
+      mkdir -p "$root/$task/$label"
+      ln -s "$OUT/$task/$label/seed_$seed" "$root/$task/$label/seed_$seed"
+    done
+  done
+done
 # shellcheck disable=SC2086
-"$DPSAC" report "$OUT" --out "$OUT/report" --budgets $BUDGETS --compare sac:sb3-sac td3:sb3-td3
+"$DPSAC" report "$root" --out "$OUT/report" --budgets $BUDGETS --compare sac:sb3-sac td3:sb3-td3 --bootstrap-band
