@@ -41,6 +41,12 @@ def check_sb3(cfg: Config) -> None:
         lrs["alpha_lr"] = cfg.alpha_lr
     if len(set(lrs.values())) > 1:
         raise ConfigError(f"impl=sb3 is invalid with {lrs}: Stable-Baselines3 uses one learning rate for all of them")
+    if cfg.algo == "sac" and cfg.target_update_interval != 1:
+        # SB3 tests gradient_step % interval within one train() call, whose gradient_step is always 0 here
+        raise ConfigError(
+            f"impl=sb3 is invalid with target_update_interval={cfg.target_update_interval!r}: at one gradient "
+            "step per train() call Stable-Baselines3 updates its targets every step"
+        )
     if cfg.reward_scale != 1.0:
         raise ConfigError(f"impl=sb3 is invalid with reward_scale={cfg.reward_scale!r}: Stable-Baselines3 has none")
 
