@@ -98,6 +98,8 @@ MATRIX: list[tuple[list[str], str]] = [
     (["train", "--impl", "sb3", "--algo", "sac", "--critic-lr", "0.001"], "uses one learning rate for all of them"),
     (["train", "--impl", "sb3", "--algo", "td3", "--reward-scale", "5"], "reward_scale=5.0: Stable-Baselines3 has"),
     (["train", "--impl", "stable"], "argument --impl: invalid choice: 'stable'"),
+    (["train", "--bias-episodes", "-1"], "bias_episodes=-1 is invalid: must be a non-negative integer"),
+    (["train", "--impl", "sb3", "--algo", "sac", "--bias-episodes", "2"], "the bias diagnostic reads dpsac's critics"),
     (["train", "--impl", "sb3", "--algo", "sac", "--target-update-interval", "2"], "updates its targets every step"),
     # eval
     (["eval", "{missing}"], "is invalid: not a directory"),

@@ -115,6 +115,25 @@ def test_same_seed_gives_identical_eval_csv(runs_root: Path, tmp_path: Path) -> 
     )
 
 
+def test_bias_diagnostic_never_changes_training(runs_root: Path, tmp_path: Path) -> None:
+    """The diagnostic's episodes run on the evaluation task with their own seeds and key: with it on, every
+    evaluation return and every training figure is what it is without it."""
+    from dpsac import bias
+
+    probed = short_run(tmp_path, "dpsac", bias_episodes=1)
+    plain = read_rows(run_dir(runs_root, "dpsac") / "eval.csv")
+    rows = read_rows(probed / "eval.csv")
+    assert list(rows[0]) == EVAL_COLUMNS + bias.columns(2)
+    assert without(rows, "wall_time", *bias.columns(2)) == without(plain, "wall_time")
+    assert without(read_rows(probed / "progress.csv"), "wall_time", "sps") == without(
+        read_rows(run_dir(runs_root, "dpsac") / "progress.csv"), "wall_time", "sps"
+    )
+    for r in rows:  # real figures from a real task: finite, the members' shares summing to 1
+        assert all(math.isfinite(float(r[c])) for c in bias.columns(2)), r
+        assert float(r["bias_selected_1"]) + float(r["bias_selected_2"]) == pytest.approx(1.0)
+        assert int(r["bias_steps"]) > 0
+
+
 def test_another_seed_differs(runs_root: Path, tmp_path: Path) -> None:
     other = short_run(tmp_path, "dpsac", seed=1)
     assert (

@@ -52,3 +52,12 @@ class NaNRewardEnv(PointEnv):
         obs, rew, term, trunc, info = super().step(action)
         self.steps_taken += 1
         return obs, (float("nan") if self.steps_taken > 150 else rew), term, trunc, info
+
+
+class ConstantRewardEnv(PointEnv):
+    """Reward 1 at every step, never terminated, truncated at the horizon: the discounted return from step t of
+    an episode of T steps is (1 - gamma^(T - t)) / (1 - gamma), known exactly."""
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict]:
+        obs, _, term, trunc, info = super().step(action)
+        return obs, 1.0, term, trunc, info

@@ -81,6 +81,12 @@ class Config:
     )
     eval_every: int = _f(5_000, "evaluate every N environment steps (and at the end)", "Table 1")
     eval_episodes: int = _f(10, "deterministic episodes per evaluation", "Table 1")
+    bias_episodes: int = _f(
+        0,
+        "also, at each evaluation, N episodes of the policy as it acts in training, for the estimation-bias "
+        "diagnostic in eval.csv (critics' estimate against the realised soft return, entropy part apart); 0: off",
+        "TD3 paper, Figs. 1-2",
+    )
     log_every: int = _f(1_000, "write a progress.csv row every N environment steps")
     checkpoint_every: int = _f(25_000, "write the resumable checkpoint every N environment steps (and at the end)")
     device: Device = _f("auto", "where JAX runs: auto (GPU if JAX sees one), cpu or cuda")
@@ -235,6 +241,12 @@ def validate(cfg: Config) -> None:
         "exploration_steps",
         cfg.exploration_steps,
         "a non-negative integer",
+    )
+    _check(
+        isinstance(cfg.bias_episodes, int) and not isinstance(cfg.bias_episodes, bool) and cfg.bias_episodes >= 0,
+        "bias_episodes",
+        cfg.bias_episodes,
+        "a non-negative integer (0: no bias diagnostic)",
     )
     _check(
         cfg.threads is None or (isinstance(cfg.threads, int) and cfg.threads > 0),

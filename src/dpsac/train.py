@@ -151,6 +151,15 @@ class Trainer:
         self._learn_act = jax.jit(_over_lanes(learn_act, len(self.lanes)), donate_argnums=(0, 2))
         self._explore = jax.jit(_over_lanes(explore, len(self.lanes)))
         self._greedy = jax.jit(lambda policy, obs: agent.greedy(policy, obs[None])[0])
+
+        def probe(state: Any, obs: Any, key: Any) -> tuple[Any, Any]:
+            key, sub = jax.random.split(key)
+            p = agent.probe(state, obs[None], sub)
+            return p._replace(
+                **{f: getattr(p, f)[..., 0] for f in ("logp", "alpha", "q", "member", "member_logp")}, act=p.act[0]
+            ), key
+
+        self._probe = jax.jit(probe)
         self._lane_of = jax.jit(lambda tree, i: jax.tree.map(lambda x: x[i], tree))
         batch_spec = {k: jax.ShapeDtypeStruct(*v) for k, v in self.lanes[0].buffer.batch_spec(cfg.batch_size).items()}
         one = self._lane_of(self.state, 0)
@@ -163,12 +172,17 @@ class Trainer:
         from dpsac.trackers import Trackers
 
         for lane in self.lanes:
-            lane.eval_log = runs.CSVLog(lane.run_dir / "eval.csv", EVAL_COLUMNS)
+            lane.eval_log = runs.CSVLog(lane.run_dir / "eval.csv", self._eval_columns())
             lane.progress_log = runs.CSVLog(lane.run_dir / "progress.csv", self._progress_columns())
             # TensorBoard, and W&B
             lane.tb = Trackers(lane.cfg, lane.run_dir, purge_step=self.step if resume else None)
 
     # --- bookkeeping
+
+    def _eval_columns(self) -> list[str]:
+        from dpsac import bias
+
+        return EVAL_COLUMNS + (bias.columns(self.agent.k) if self.cfg.bias_episodes else [])
 
     def _zero_acc(self) -> dict[str, Any]:
         import jax.numpy as jnp
@@ -379,6 +393,8 @@ class Trainer:
                 eval_seed(lane.cfg.seed),
             )
             row = eval_row(self.step, returns, lengths, self.train_time)
+            if self.cfg.bias_episodes:
+                row.update(self._bias(i, lane))
             lane.last_eval = row["return_mean"]
             lane.eval_log.append(row)
             lane.tb.add_scalar("eval/return_mean", lane.last_eval, self.step)
@@ -400,6 +416,25 @@ class Trainer:
             for callback in self.callbacks:
                 if callback({**row, "run_dir": lane.run_dir}) is False:
                     self.stopped = True
+
+    def _bias(self, i: int, lane: _Lane) -> dict[str, Any]:
+        """The estimation-bias diagnostic's eval.csv figures for seed ``i`` at this step (``dpsac.bias``)."""
+        import jax
+
+        from dpsac import bias
+
+        state = self._lane_of(self.state, i)
+        key = jax.random.PRNGKey(bias.key_seed(lane.cfg.seed, self.step))
+
+        def probe(obs: np.ndarray) -> bias.Probe:
+            nonlocal key
+            p, key = self._probe(state, obs, key)
+            p = jax.device_get(p)
+            return bias.Probe(p.act, float(p.logp), float(p.alpha), p.q, int(p.member), p.member_logp)
+
+        episodes = bias.run_episodes(probe, lane.eval_env, self.cfg.bias_episodes, bias.seed(lane.cfg.seed))
+        stochastic = self.cfg.algo != "td3"
+        return bias.summarise(episodes, self.cfg.gamma, self.agent.k, stochastic, self.cfg.reward_scale)
 
     # --- persistence
 

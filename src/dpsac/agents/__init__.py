@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Any, Protocol
+from typing import Any, NamedTuple, Protocol
 
 import jax
 
@@ -11,6 +11,17 @@ from dpsac.envs import Spaces
 from dpsac.nets import MLP
 
 Array = jax.Array
+
+
+class Probe(NamedTuple):
+    """Acting as in training, seen by the estimation-bias diagnostic (``dpsac.bias``), for observations [B, D]."""
+
+    act: Array  # [B, A] the executed action (TD3: the actor's, without exploration noise)
+    logp: Array  # [B] its log pi(a|s), of the selected member (0 for TD3)
+    alpha: Array  # [B] the selected member's temperature (0 for TD3)
+    q: Array  # [M, B] every critic's Q_i(s, a)
+    member: Array  # [B] int: which policy acted
+    member_logp: Array  # [K, B] each member's log-prob of its own sample
 
 
 class Agent(Protocol):
@@ -31,6 +42,10 @@ class Agent(Protocol):
 
     def greedy(self, policy: MLP, obs: Array) -> Array:
         """Deterministic evaluation actions [B, A]."""
+        ...
+
+    def probe(self, state: Any, obs: Array, key: Array) -> Probe:
+        """The training-time action for observations [B, D], with what the bias diagnostic records of it."""
         ...
 
     def policy_params(self, state: Any) -> MLP: ...

@@ -15,6 +15,7 @@ import numpy as np
 import optax
 
 from dpsac import losses, nets
+from dpsac.agents import Probe
 from dpsac.config import Config
 from dpsac.envs import Spaces
 
@@ -141,6 +142,12 @@ class SACAgent:
     def explore(self, policy: nets.MLP, obs: Array, key: Array) -> Array:
         """Acting during training (lines 6-7): sample every member, execute the selected action. obs [B, D]."""
         return self._sample(policy, obs, key, "sample")[0]
+
+    def probe(self, state: SACState, obs: Array, key: Array) -> Probe:
+        """``explore``'s action, its log-prob and temperature, and the critics' estimates of it. obs [B, D]."""
+        a, e, logp, m = self._sample(state.policy, obs, key, "sample")
+        alpha = jnp.broadcast_to(self._alpha_of(jnp.exp(state.log_alpha), m), e.shape)
+        return Probe(a, e, alpha, nets.q_values(state.critic, obs, a), m, logp)
 
     def greedy(self, policy: nets.MLP, obs: Array) -> Array:
         """Deterministic evaluation action (SPEC A4): each member's tanh(mean), chosen by the rule or fixed."""

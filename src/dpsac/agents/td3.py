@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import optax
 
 from dpsac import losses, nets
+from dpsac.agents import Probe
 from dpsac.config import Config
 from dpsac.envs import Spaces
 
@@ -103,6 +104,13 @@ class TD3Agent:
         """mu(s) plus Gaussian exploration noise, clipped to the action range. obs [B, D]."""
         a = nets.deterministic_action(policy, obs)[0]
         return jnp.clip(a + self.cfg.exploration_noise * jax.random.normal(key, a.shape), -1.0, 1.0)
+
+    def probe(self, state: TD3State, obs: Array, key: Array) -> Probe:
+        """The actor's action without exploration noise (the policy whose value the critics estimate), and the
+        critics' estimates of it; TD3 has no density and no temperature, so both are 0. obs [B, D]."""
+        a = self.greedy(state.actor, obs)
+        zeros = jnp.zeros(obs.shape[:1], jnp.float32)
+        return Probe(a, zeros, zeros, nets.q_values(state.critic, obs, a), zeros.astype(jnp.int32), zeros[None])
 
     def greedy(self, policy: nets.MLP, obs: Array) -> Array:
         return nets.deterministic_action(policy, obs)[0]
