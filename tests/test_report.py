@@ -28,11 +28,17 @@ def write_run(
     step: int | None = None,
     total: int = 300_000,
     algo: str | None = None,
+    bias: list[dict[str, float]] | None = None,
 ) -> Path:
+    """``bias``: the bias diagnostic's columns of each evaluation (one dict per row, the same keys in each)."""
     d = root / env / label / f"seed_{seed}"
     d.mkdir(parents=True)
-    rows = "".join(f"{s},{r!r},0.0,{r!r} {r!r},1000 1000,{s / 1000}\n" for s, r in evals)
-    (d / "eval.csv").write_text(EVAL_HEADER + rows)
+    cols = list(bias[0]) if bias else []
+    rows = "".join(
+        f"{s},{r!r},0.0,{r!r} {r!r},1000 1000,{s / 1000}" + "".join(f",{bias[i][c]!r}" for c in cols) + "\n"
+        for i, (s, r) in enumerate(evals)
+    )
+    (d / "eval.csv").write_text(EVAL_HEADER.rstrip("\n") + "".join(f",{c}" for c in cols) + "\n" + rows)
     config = {"env": env, "algo": algo or label, "seed": seed, "total_steps": total}
     hardware = {"cpu": "Some CPU", "cpu_count": 2, "jax_backend": "cpu"}
     provenance = {"git_commit": "abc123", "versions": {"dpsac": "0.1.0"}, "hardware": hardware}
@@ -254,3 +260,51 @@ def test_compare_refuses_a_malformed_pair(tmp_path: Path, capsys: pytest.Capture
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and repr(bad) in err[0] and "A:B" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def bias_row(estimate: float, realised: float, entropy: float = 0.0) -> dict[str, float]:
+    return {
+        "bias_q_min": estimate,
+        "bias_return": realised,
+        "bias": estimate - realised,
+        "bias_norm": (estimate - realised) / abs(realised),
+        "bias_entropy": entropy,
+        "bias_implied_entropy": estimate - (realised - entropy),
+    }
+
+
+def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> None:
+    """bias.md, bias.png, table.md's bias sections and summary.json's bias, against the numbers by hand; a label
+    without the diagnostic is left out of it, and a seed without it is said."""
+    root = tmp_path / "runs"
+    k = 50_000
+    estimates = {"sac": [(120.0, 150.0), (140.0, 200.0), (160.0, 250.0)], "dpsac": [(100.0, 110.0), (90.0, 120.0)]}
+    for label, per_seed in estimates.items():
+        for seed, (e1, e2) in enumerate(per_seed):
+            rows = [bias_row(e1, 100.0, 10.0), bias_row(e2, 200.0, 20.0)]
+            write_run(root, "Walker2d-v5", label, seed, [(k, 1.0), (2 * k, 2.0)], total=2 * k, bias=rows)
+    write_run(root, "Walker2d-v5", "dpsac", 2, [(k, 1.0), (2 * k, 2.0)], total=2 * k)  # recorded no diagnostic
+    write_run(root, "Walker2d-v5", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
+    out = tmp_path / "report"
+    assert (
+        main(["report", str(root), "--out", str(out), "--budgets", "50000", "100000", "--bootstrap-reps", "300"]) == 0
+    )
+    assert {"bias.md", "bias.png", "bias.pdf"} <= {p.name for p in out.iterdir()}
+    summary = json.loads((out / "summary.json").read_text())
+    sac = _group(summary, "Walker2d-v5", "sac")["bias"]
+    at = sac["budgets"]["100000"]
+    assert at["bias"]["mean"] == pytest.approx(0.0) and at["bias"]["n"] == 3  # 150, 200, 250 against 200
+    assert at["bias"]["sd"] == pytest.approx(50.0)
+    assert -50.0 <= at["bias"]["ci95"][0] <= 0.0 <= at["bias"]["ci95"][1] <= 50.0
+    assert sac["budgets"]["50000"]["bias_norm"]["mean"] == pytest.approx(0.4)  # (20 + 40 + 60) / 3 / 100
+    assert sac["budgets"]["50000"]["bias_implied_entropy"]["mean"] == pytest.approx(140.0 - 90.0)
+    assert sac["curve"]["bias_q_min"] == pytest.approx([140.0, 200.0])
+    dpsac = _group(summary, "Walker2d-v5", "dpsac")["bias"]
+    assert dpsac["seeds"] == [0, 1] and dpsac["budgets"]["100000"]["bias"]["mean"] == pytest.approx(-85.0)
+    assert "bias" not in _group(summary, "Walker2d-v5", "td3")
+    assert any("seed(s) 2 have no bias diagnostic" in n for n in summary["notes"])
+    table = (out / "table.md").read_text()
+    assert "## Estimation bias at 100k steps" in table and "## Normalised estimation bias at 50k steps" in table
+    assert "| Walker2d-v5 | 0.00 ± 50.00 (n=3) | no bias diagnostic | -85.00 ± 7.07 (n=2) |" in table
+    text = (out / "bias.md").read_text()
+    assert "| Walker2d-v5 | SAC | 100k | 3 | 200.00 ± 50.00 | 200.00 ± 0.00 | 0.00 ± 50.00 [" in text

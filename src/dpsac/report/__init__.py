@@ -8,6 +8,8 @@ can be made anywhere the run directories are. It writes:
   aggregate.md, aggregate.png/.pdf   rliable: IQM, median, mean, optimality gap, probability of improvement,
                                 performance profiles, on normalised scores
   compare.md                    with --compare A:B: A against B on each task at each budget (report/compare.py)
+  bias.md, bias.png/.pdf        with runs of --bias-episodes: the critics' estimate against the realised return
+                                through training and at each budget (report/bias.py); its budgets in table.md too
   summary.json                  every number of the tables and curves, for other tools
 
 Unfinished, missing or unequal runs are never averaged silently: each is listed in the notes of table.md.
@@ -25,8 +27,9 @@ from typing import Any
 
 from dpsac.config import ConfigError
 from dpsac.report.aggregate import aggregate
+from dpsac.report.bias import bias_groups, bias_markdown, bias_sections, bias_summary, plot_bias
 from dpsac.report.compare import compare, compare_markdown
-from dpsac.report.figures import plot_aggregate, plot_curves
+from dpsac.report.figures import colours, plot_aggregate, plot_curves
 from dpsac.report.load import RunData, load_runs, read_provenance
 from dpsac.report.stats import Group, bootstrap_band, display, make_groups, missing_seed_notes
 from dpsac.report.tables import aggregate_markdown, latex, markdown, table_sections
@@ -114,7 +117,9 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
-def _group_summary(g: Group, budgets: Sequence[int], band: tuple[Any, Any] | None) -> dict[str, Any]:
+def _group_summary(
+    g: Group, budgets: Sequence[int], band: tuple[Any, Any] | None, bias: dict[str, Any] | None = None
+) -> dict[str, Any]:
     out: dict[str, Any] = {
         "env": g.env,
         "label": g.label,
@@ -141,6 +146,7 @@ def _group_summary(g: Group, budgets: Sequence[int], band: tuple[Any, Any] | Non
                 "per_seed": {str(s): g.values[i].tolist() for i, s in enumerate(g.seeds)},
                 **({"ci95_low": band[0].tolist(), "ci95_high": band[1].tolist()} if band else {}),
             },
+            **({"bias": bias} if bias is not None else {}),
         }
     )
     return out
@@ -221,10 +227,20 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     )
     files = [p.name for p in plot_curves(groups, out / "curves", bands)]
     labels, sections = table_sections(groups, options.budgets)
+    bgroups, bias_notes = bias_groups(groups)
+    sections += bias_sections(bgroups, labels, sorted({g.env for g in groups}), options.budgets)
+    notes += bias_notes
     (out / "table.md").write_text(markdown(labels, sections, header, notes))
     (out / "table.tex").write_text(latex(labels, sections))
     (out / "aggregate.md").write_text(aggregate_markdown(agg, agg_notes, header))
     files += ["table.md", "table.tex", "aggregate.md"]
+    biases: dict[tuple[str, str], dict[str, Any]] = {}
+    if bgroups:
+        biases = {(bg.env, bg.label): bias_summary(bg, options.budgets, options.reps, options.seed) for bg in bgroups}
+        (out / "bias.md").write_text(
+            bias_markdown([(bg, biases[(bg.env, bg.label)]) for bg in bgroups], bias_notes, header)
+        )
+        files += ["bias.md", *(p.name for p in plot_bias(bgroups, out / "bias", colours(labels)))]
     comparisons, compare_notes = compare(groups, options.compare, options.budgets, options.reps, options.seed)
     if options.compare:
         (out / "compare.md").write_text(compare_markdown(comparisons, compare_notes, header))
@@ -245,7 +261,10 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             },
             "runs": [_run_summary(r) for r in all_runs],
             "groups": [
-                _group_summary(g, options.budgets, bands.get((g.env, g.label)) if bands else None) for g in groups
+                _group_summary(
+                    g, options.budgets, bands.get((g.env, g.label)) if bands else None, biases.get((g.env, g.label))
+                )
+                for g in groups
             ],
             "provenance": provenance,
             "notes": notes,

@@ -7,8 +7,9 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+import math
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
 from typing import Any
@@ -34,6 +35,8 @@ class RunData:
     steps: np.ndarray  # [evaluations] int64, increasing
     returns: np.ndarray  # [evaluations] float64: each evaluation's mean episode return
     problems: tuple[str, ...] = ()  # what could not be read as expected, said in the report
+    # eval.csv's estimation-bias columns (bias_*, with --bias-episodes), each [evaluations] float64, NaN where empty
+    bias: Mapping[str, np.ndarray] = field(default_factory=dict)
 
     @property
     def name(self) -> str:
@@ -52,38 +55,57 @@ def _read_json(path: Path) -> dict[str, Any]:
     return obj if isinstance(obj, dict) else {}
 
 
-def read_eval_csv(path: Path) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """(steps, mean returns, problems). A torn last row (a run being written) is skipped and said; a step that
-    appears twice keeps its last row and is said too."""
+@dataclass(frozen=True)
+class EvalCurve:
+    """eval.csv as read: the steps, each evaluation's mean return, the bias diagnostic's columns, what went wrong."""
+
+    steps: np.ndarray  # [evaluations] int64, increasing
+    returns: np.ndarray  # [evaluations] float64
+    bias: dict[str, np.ndarray]  # bias_* column -> [evaluations] float64 (NaN where the cell is empty)
+    problems: list[str]
+
+
+def _number(text: str) -> float:
+    return float(text) if text != "" else math.nan
+
+
+def read_eval_csv(path: Path) -> EvalCurve:
+    """A torn last row (a run being written) is skipped and said; a step that appears twice keeps its last row
+    and is said too."""
     problems: list[str] = []
+    empty = EvalCurve(np.zeros(0, np.int64), np.zeros(0), {}, problems)
     if not path.exists():
-        return np.zeros(0, np.int64), np.zeros(0), problems
-    by_step: dict[int, float] = {}
+        return empty
     with open(path, newline="") as f:
         rows = list(csv.reader(f))
     if not rows:
-        return np.zeros(0, np.int64), np.zeros(0), problems
+        return empty
     header = rows[0]
     if "step" not in header or "return_mean" not in header:
         problems.append(f"{path} has no step/return_mean columns; ignored")
-        return np.zeros(0, np.int64), np.zeros(0), problems
+        return empty
     i_step, i_ret = header.index("step"), header.index("return_mean")
+    bias_cols = {name: i for i, name in enumerate(header) if name.startswith("bias")}
+    by_step: dict[int, tuple[float, dict[str, float]]] = {}
     repeated: list[int] = []
     for n, row in enumerate(rows[1:], start=2):
         try:
             if len(row) != len(header):
                 raise ValueError
             step, ret = int(float(row[i_step])), float(row[i_ret])
+            extra = {name: _number(row[i]) for name, i in bias_cols.items()}
         except ValueError:
             problems.append(f"{path} line {n} is incomplete or unreadable; skipped")
             continue
         if step in by_step:
             repeated.append(step)
-        by_step[step] = ret
+        by_step[step] = (ret, extra)
     if repeated:
         problems.append(f"{path} repeats step(s) {sorted(set(repeated))}; the last row of each is used")
     steps = np.array(sorted(by_step), dtype=np.int64)
-    return steps, np.array([by_step[int(s)] for s in steps], dtype=np.float64), problems
+    returns = np.array([by_step[int(s)][0] for s in steps], dtype=np.float64)
+    bias = {name: np.array([by_step[int(s)][1][name] for s in steps], np.float64) for name in bias_cols}
+    return EvalCurve(steps, returns, bias, problems)
 
 
 def read_run(path: Path, root: Path) -> RunData:
@@ -96,7 +118,8 @@ def read_run(path: Path, root: Path) -> RunData:
     state = str(status.get("state") or ("failed" if (path / "error.txt").exists() else "unknown"))
     if (path / "error.txt").exists() and state != "done":
         state = "failed"
-    steps, returns, problems = read_eval_csv(path / "eval.csv")
+    curve = read_eval_csv(path / "eval.csv")
+    steps = curve.steps
     total = status.get("total_steps", cfg.get("total_steps"))
     return RunData(
         env=str(cfg.get("env", rel[0])),
@@ -108,8 +131,9 @@ def read_run(path: Path, root: Path) -> RunData:
         step=int(status.get("step") or (int(steps[-1]) if len(steps) else 0)),
         total_steps=int(total) if total is not None else None,
         steps=steps,
-        returns=returns,
-        problems=tuple(problems),
+        returns=curve.returns,
+        problems=tuple(curve.problems),
+        bias=curve.bias,
     )
 
 

@@ -1,0 +1,216 @@
+"""The estimation-bias diagnostic (``--bias-episodes``) in the report: through training, and at the budgets.
+
+Each run's eval.csv holds, per evaluation, the critics' mean estimate min_i Q_i(s_t, a_t) over the diagnostic's
+steps, the mean realised (soft) return, their difference (the bias), the bias over |realised return| (the
+normalised bias), and the entropy part realised and implied (``dpsac.bias``). Here they are aligned across seeds
+on the curve's evaluation steps, as the returns are, and drawn as TD3's paper draws its Figure 1: the estimate
+and the realised return on one panel, the normalised bias below.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dpsac.report.stats import Group, Stat, bootstrap_band, display, fmt_steps
+from dpsac.report.tables import Section
+
+# What the report reads of the diagnostic, and what each is called in its tables
+FIELDS = {
+    "bias_q_min": "estimate",
+    "bias_return": "realised",
+    "bias": "bias",
+    "bias_norm": "normalised bias",
+    "bias_entropy": "entropy part",
+    "bias_implied_entropy": "implied entropy part",
+}
+
+
+@dataclass(frozen=True)
+class BiasGroup:
+    """One label on one task: each field [seeds, T] on the return curve's steps, for the seeds that have it."""
+
+    env: str
+    label: str
+    seeds: tuple[int, ...]
+    steps: np.ndarray  # [T]
+    values: dict[str, np.ndarray]  # field -> [seeds, T]
+
+    def at_budget(self, budget: int) -> tuple[int, dict[str, np.ndarray]] | None:
+        """(step, field -> [seeds]) at the last evaluation at or before ``budget``, where the curve reaches it."""
+        if self.steps[-1] < budget:
+            return None
+        i = int(np.searchsorted(self.steps, budget, side="right")) - 1
+        return None if i < 0 else (int(self.steps[i]), {f: v[:, i] for f, v in self.values.items()})
+
+
+def bias_groups(groups: Sequence[Group]) -> tuple[list[BiasGroup], list[str]]:
+    """The groups whose runs recorded the diagnostic, and notes on the seeds of a group that did not."""
+    out, notes = [], []
+    for g in groups:
+        if not g.has_curve:
+            continue
+        used = [r for r in g.runs if r.seed in g.seeds]
+        with_bias = [r for r in used if all(f in r.bias for f in FIELDS)]
+        if not with_bias:
+            continue
+        if len(with_bias) < len(used):
+            missing = ", ".join(str(r.seed) for r in used if r not in with_bias)
+            notes.append(f"{g.env} / {display(g.label)}: seed(s) {missing} have no bias diagnostic; left out of it")
+        values = {f: np.array([r.bias[f][np.searchsorted(r.steps, g.steps)] for r in with_bias]) for f in FIELDS}
+        out.append(BiasGroup(g.env, g.label, tuple(r.seed for r in with_bias), g.steps, values))
+    return out, notes
+
+
+def bias_sections(
+    bgroups: Sequence[BiasGroup], labels: Sequence[str], envs: Sequence[str], budgets: Sequence[int]
+) -> list[Section]:
+    """table.md's sections of the bias and the normalised bias at each budget (where some group reaches it)."""
+    by_key = {(bg.env, bg.label): bg for bg in bgroups}
+    sections = []
+    for b in budgets:
+        for f, title, what in (
+            ("bias", "Estimation bias", "the critics' estimate minus the realised (soft) return"),
+            ("bias_norm", "Normalised estimation bias", "the bias over |realised return|"),
+        ):
+            rows: dict[str, dict[str, Stat | str]] = {}
+            for env in envs:
+                row: dict[str, Stat | str] = {}
+                for lb in labels:
+                    bg = by_key.get((env, lb))
+                    reading = bg.at_budget(b) if bg is not None else None
+                    if bg is None:
+                        row[lb] = "no bias diagnostic"
+                    elif reading is None:
+                        row[lb] = "not reached"
+                    else:
+                        v = reading[1][f][np.isfinite(reading[1][f])]
+                        row[lb] = Stat.of(v, reading[0]) if len(v) else "no steps counted"
+                rows[env] = row
+            if any(isinstance(c, Stat) for row in rows.values() for c in row.values()):
+                sections.append(
+                    Section(
+                        f"{title} at {fmt_steps(b)} steps",
+                        f"At the last evaluation at or before step {b}: {what}, over the bias diagnostic's steps "
+                        "(bias.md has every figure, with intervals).",
+                        rows,
+                        lambda st, b=b: st.step != b,  # type: ignore[misc]
+                    )
+                )
+    return sections
+
+
+def stat_with_ci(values: np.ndarray, step: int, reps: int, seed: int) -> dict[str, Any]:
+    """Mean, S.D. across seeds and the 95% percentile-bootstrap interval of the mean, seeds resampled."""
+    finite = values[np.isfinite(values)]
+    out: dict[str, Any] = (
+        Stat.of(finite, step).to_dict() if len(finite) else {"mean": None, "sd": None, "n": 0, "step": step}
+    )
+    if len(finite) > 1:
+        lo, hi = bootstrap_band(finite[:, None], reps, seed)
+        out["ci95"] = [float(lo[0]), float(hi[0])]
+    else:
+        out["ci95"] = None
+    return out
+
+
+def bias_summary(bg: BiasGroup, budgets: Sequence[int], reps: int, seed: int) -> dict[str, Any]:
+    """summary.json's ``bias`` of a group: each field at each budget, and the seed-mean curves."""
+    at: dict[str, Any] = {}
+    for b in budgets:
+        reading = bg.at_budget(b)
+        at[str(b)] = (
+            None if reading is None else {f: stat_with_ci(v, reading[0], reps, seed) for f, v in reading[1].items()}
+        )
+    return {
+        "seeds": list(bg.seeds),
+        "budgets": at,
+        "curve": {"steps": bg.steps.tolist(), **{f: np.nanmean(v, axis=0).tolist() for f, v in bg.values.items()}},
+    }
+
+
+def _cell(s: dict[str, Any], ci: bool) -> str:
+    if s["mean"] is None:
+        return "-"
+    text = f"{s['mean']:.2f}" + ("" if s["sd"] is None else f" ± {s['sd']:.2f}")
+    if ci and s["ci95"] is not None:
+        text += f" [{s['ci95'][0]:.2f}, {s['ci95'][1]:.2f}]"
+    return text
+
+
+def bias_markdown(
+    summaries: Sequence[tuple[BiasGroup, dict[str, Any]]], notes: Sequence[str], header: Sequence[str]
+) -> str:
+    """bias.md: per task, label and budget, every field as mean ± S.D. across seeds, the bias and the normalised
+    bias with the 95% bootstrap interval of their mean."""
+    lines = ["# Estimation bias: the critics' estimate against the realised return", ""]
+    lines += [x for line in header for x in (line, "")]
+    lines += [
+        "Per evaluation, over the diagnostic's steps (--bias-episodes episodes of the policy as it acts in "
+        "training; the last steps of a truncated episode dropped): the critics' estimate min_i Q_i(s_t, a_t), the "
+        "realised return from t (soft, with its entropy part, for SAC and DP-SAC), the bias (estimate - realised), "
+        "the normalised bias (bias / |realised|), the realised entropy part, and the entropy part the critics "
+        "imply (estimate - realised reward part). Mean ± S.D. across seeds; [95% percentile-bootstrap interval of "
+        "the mean, seeds resampled].",
+        "",
+    ]
+    if notes:
+        lines += ["## Notes", "", *[f"- {n}" for n in notes], ""]
+    budgets = sorted({int(b) for _, s in summaries for b, v in s["budgets"].items() if v is not None})
+    cols = list(FIELDS)
+    lines += [
+        "| task | label | step | seeds | " + " | ".join(FIELDS[f] for f in cols) + " |",
+        "|---|---|---|---|" + "---|" * len(cols),
+    ]
+    for bg, s in summaries:
+        for b in budgets:
+            reading = s["budgets"].get(str(b))
+            if reading is None:
+                continue
+            step = reading["bias"]["step"]
+            cells = [_cell(reading[f], ci=f in ("bias", "bias_norm")) for f in cols]
+            lines.append(
+                f"| {bg.env} | {display(bg.label)} | {fmt_steps(step)} | {reading['bias']['n']} | "
+                + " | ".join(cells)
+                + " |"
+            )
+    lines.append("")
+    return "\n".join(lines)
+
+
+def plot_bias(bgroups: Sequence[BiasGroup], stem: Path, colour: dict[str, str]) -> list[Path]:
+    """A column per task: above, each label's mean estimate (solid) and mean realised return (dashed) through
+    training; below, its mean normalised bias, min to max over seeds shaded."""
+    from dpsac.report.figures import _figure, _save, _steps_axis
+
+    envs = sorted({bg.env for bg in bgroups})
+    fig = _figure(figsize=(4.4 * len(envs), 6.4), layout="constrained")
+    axes = np.asarray(fig.subplots(2, len(envs), squeeze=False))
+    for j, env in enumerate(envs):
+        top, bottom = axes[0, j], axes[1, j]
+        for bg in (bg for bg in bgroups if bg.env == env):
+            c, name = colour[bg.label], f"{display(bg.label)} (n={len(bg.seeds)})"
+            top.plot(bg.steps, np.nanmean(bg.values["bias_q_min"], axis=0), color=c, linewidth=1.6, label=name)
+            top.plot(bg.steps, np.nanmean(bg.values["bias_return"], axis=0), color=c, linewidth=1.2, linestyle="--")
+            norm = bg.values["bias_norm"]
+            if np.isfinite(norm).any():
+                bottom.fill_between(bg.steps, np.nanmin(norm, 0), np.nanmax(norm, 0), color=c, alpha=0.18, lw=0)
+                bottom.plot(bg.steps, np.nanmean(norm, axis=0), color=c, linewidth=1.6, label=name)
+        top.set_title(env)
+        top.set_ylabel("value (solid: estimate, dashed: realised)")
+        bottom.axhline(0.0, color="grey", linewidth=1, linestyle=":")
+        bottom.set_ylabel("normalised bias")
+        for ax in (top, bottom):
+            ax.set_xlabel("environment steps")
+            _steps_axis(ax)
+            ax.grid(alpha=0.3)
+        top.legend(fontsize="small", loc="upper left")
+    fig.suptitle(
+        "the critics' estimate min_i Q_i(s, a) against the realised (soft) return; mean over seeds, shaded: min to max",
+        fontsize="small",
+    )
+    return _save(fig, stem)
