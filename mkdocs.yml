@@ -24,6 +24,7 @@ nav:
   - Experiments:
       - Sweeps and reports: experiments.md
       - A scaled reproduction: reproduction/README.md
+      - "Measuring overestimation: the bias diagnostic": bias.md
       - "Parity with Stable-Baselines3: the audit": parity.md
       - "Parity with Stable-Baselines3: the learning curves": parity/README.md
   - Reliability: reliability.md
