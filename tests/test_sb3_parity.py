@@ -461,6 +461,137 @@ def test_first_update_comes_one_step_earlier_than_sb3s(tmp_path: Path) -> None:
     assert calls == list(range(n + 1, total + 1))  # SB3: after steps 41..50
 
 
+class _Replayed(_Recorder):
+    """SB3's task, reset from the seeds our loop resets its own from (SB3's vector env passes none after the
+    first): the same episodes on both sides."""
+
+    def __init__(self, env: gym.Env, seed: int) -> None:
+        super().__init__(env)
+        self.seed, self.episode = seed, 0
+
+    def reset(self, *, seed: int | None = None, options: Any = None) -> Any:
+        self.episode += 1
+        return super().reset(seed=episode_seed(self.seed, self.episode - 1), options=options)
+
+
+class _GivenActionNoise:
+    """SB3's TD3 action noise replaced by the given draws, in call order (zero for the warm-up actions)."""
+
+    def __init__(self, draws: list[np.ndarray]) -> None:
+        self.draws = draws
+
+    def __call__(self) -> np.ndarray:
+        return self.draws.pop(0)
+
+    def reset(self) -> None:
+        pass
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_the_loop_runs_in_lockstep_with_sb3s(tmp_path: Path, algo: str) -> None:
+    """The whole loop, not one update: our trainer and SB3's learn(), given the same randomness, execute the
+    same actions on the same episodes, step after step, and end with the same weights.
+
+    Every random draw of our run is replayed into SB3's: the initial weights, the uniform warm-up actions
+    (SB3's action_space.sample), the episodes' reset seeds, each minibatch's indices (SB3's buffer gathers
+    them itself, with its own termination and time-out bookkeeping) and the Gaussian noise of acting and of
+    each update (SAC: SB3's rsample; TD3: its action noise and the smoothing noise's normal_), each drawn from
+    our run's keys as our run draws it. batch_size = exploration_steps + 1 lines the first updates up: SB3
+    acts once with its untrained policy before it updates, and our loop waits for a full minibatch. SB3's TD3
+    adds its exploration noise to the warm-up actions too, ours does not (as TD3's reference code; kept,
+    docs/parity.md): that noise is given as zero here. Then any difference of the loops (which policy acts
+    after an update, what is stored at a termination or a truncation, when the targets or TD3's actor move)
+    parts the runs at once; float32 rounding alone parts them slowly.
+    """
+    e, u = 100, 150  # random steps, then updates
+    cfg = Config(
+        algo=algo, env="Hopper-v5", out=str(tmp_path), total_steps=e + u, exploration_steps=e,  # type: ignore[arg-type]
+        eval_every=e + u, eval_episodes=1, log_every=e + u, checkpoint_every=e + u, hidden=(32, 32), batch_size=e + 1,
+    )  # fmt: skip
+    made: list[_Recorder] = []
+
+    def task() -> gym.Env:  # episodes of at most 20 steps, a narrow healthy angle: truncations and terminations
+        return gym.make("Hopper-v5", max_episode_steps=20, healthy_angle_range=(-0.1, 0.1))
+
+    def factory() -> _Recorder:
+        made.append(_Recorder(task()))
+        return made[-1]
+
+    run_dir = train(cfg, env=factory, progress=False)
+    ours = next(r for r in made if r.reset_seeds[:1] == [episode_seed(cfg.seed, 0)])
+    assert any(s["truncated"] for s in ours.steps[e:]) and any(s["terminated"] for s in ours.steps[e:])
+
+    # our run's randomness, drawn again from its seeds as the trainer and the agent draw it
+    _, spaces = make_env(cfg.env)
+    agent = make_agent(resolve(cfg), spaces)
+    a, b = spaces.act_dim, cfg.batch_size
+    init_key, act_key = jax.random.split(jax.random.PRNGKey(cfg.seed))
+    state = agent.init(init_key)
+    warmup = np.random.Generator(np.random.PCG64([cfg.seed, 1]))
+    buffer_rng = np.random.Generator(np.random.PCG64(cfg.seed))
+    acting, updating, key = [], [], state.key
+    for _ in range(u):  # per step after the random ones: the action's noise, then the update's
+        act_key, sub = jax.random.split(act_key)
+        if algo == "sac":  # split(key, 3) -> (carry, actions at s', actions at s); SB3 samples at s first
+            key, k_next, k_pi = jax.random.split(key, 3)
+            acting.append(np.asarray(jax.random.normal(sub, (1, 1, a)))[0])
+            updating.append([np.asarray(jax.random.normal(k, (1, b, a)))[0] for k in (k_pi, k_next)])
+        else:  # split(key) -> (carry, smoothing noise)
+            key, k_noise = jax.random.split(key)
+            acting.append(cfg.exploration_noise * np.asarray(jax.random.normal(sub, (1, a)))[0])
+            updating.append([np.asarray(jax.random.normal(k_noise, (b, a)))])
+
+    rec = _Replayed(task(), cfg.seed)
+    model = sb3_model(resolve(cfg.replace(impl="sb3")), rec)
+    _load_critic(model.critic, state.critic)
+    _load_critic(model.critic_target, state.critic_targ)
+    if algo == "sac":
+        w, bias = np.asarray(state.policy[-1]["w"][0]), np.asarray(state.policy[-1]["b"][0])
+        _load_mlp(_linears(model.actor.latent_pi), state.policy[:-1], 0)
+        _set(model.actor.mu, w[:, :a], bias[:a])
+        _set(model.actor.log_std, w[:, a:], bias[a:])
+        model.critic.optimizer.param_groups[0]["eps"] /= 2  # SB3's factor 0.5 on the critic loss (module docstring)
+        given = _given_noise(rsample=[x for act, upd in zip(acting, updating, strict=True) for x in [act, *upd]])
+    else:
+        _load_mlp(_linears(model.actor.mu), state.actor, 0)
+        _load_mlp(_linears(model.actor_target.mu), state.actor_targ, 0)
+        model.action_noise = _GivenActionNoise([np.zeros(a, np.float32)] * e + acting)
+        given = _given_noise(normal_=[x for upd in updating for x in upd])
+    model.action_space.sample = lambda: warmup.uniform(-1.0, 1.0, a).astype(np.float32)
+    rb = model.replay_buffer
+    rb.sample = lambda batch_size, env=None: rb._get_samples(buffer_rng.integers(0, rb.pos, size=batch_size), env)
+    with given:
+        model.learn(total_timesteps=e + u)
+
+    assert rec.reset_seeds == ours.reset_seeds  # the same episodes, ended at the same steps
+    act_ours = np.array([s["act"] for s in ours.steps])
+    act_theirs = np.array([s["act"] for s in rec.steps])
+    np.testing.assert_allclose(act_theirs[:e], act_ours[:e], atol=1e-6)  # the warm-up: the same draws
+    gap = np.max(np.abs(act_theirs - act_ours), axis=1)
+    # float32 rounding grows through Adam and the dynamics (measured for SAC: to 4e-5 in 150 updates), orders
+    # below what a difference of the loops makes (sampling one transition fewer: 5e-2 within 75 updates)
+    assert np.max(gap) < 1e-3, f"the actions parted by {np.max(gap):.2g} at step {int(np.argmax(gap))}"
+
+    final = runs.unflatten_named(state, runs.load_checkpoint(run_dir)[0], "agent")
+    theirs_trees = [_torch_tree(model, "critic"), _torch_tree(model, "critic_target"), policy_layers(model)]
+    ours_trees = [final.critic, final.critic_targ, final.policy if algo == "sac" else final.actor]
+    if algo == "td3":
+        ours_trees.append(final.actor_targ)
+        theirs_trees.append([{"w": w[None], "b": b[None]} for w, b in _mlp_of(_linears(model.actor_target.mu))])
+    diffs = np.concatenate(
+        [
+            np.abs(np.asarray(o) - np.asarray(t)).ravel()
+            for o, t in zip(*map(jax.tree.leaves, (ours_trees, theirs_trees)), strict=True)
+        ]
+    )
+    acting_net = ours_trees[2]
+    initial = state.policy if algo == "sac" else state.actor
+    moved = max(float(np.max(np.abs(np.asarray(x) - np.asarray(y)))) for x, y in zip(
+        jax.tree.leaves(acting_net), jax.tree.leaves(initial), strict=True))  # fmt: skip
+    assert moved > 20 * cfg.actor_lr, "the policy barely moved: nothing was compared"
+    assert diffs.max() < 0.02 * moved, f"a weight parted by {diffs.max():.2g} (the policy moved by {moved:.2g})"
+
+
 # --- SB3's runs as dpsac run directories (impl = "sb3")
 
 TINY_SB3 = dict(
