@@ -35,8 +35,8 @@ def test_entropy_part_adds_minus_alpha_logp_from_the_next_step_on() -> None:
         assert h[t] == pytest.approx(np.sum(gamma ** (ks[1:] - t) * -alpha[ks[1:]] * logp[ks[1:]]), rel=1e-12, abs=0)
     # constant log-prob -c at temperature a: H_t = a c gamma (1 - gamma^(T-1-t)) / (1 - gamma)
     _, h = bias.realised_returns(np.zeros(40), np.full(40, -2.0), np.full(40, 0.5), 0.9)
-    t = np.arange(40)
-    np.testing.assert_allclose(h, 0.5 * 2.0 * 0.9 * (1 - 0.9 ** (39 - t)) / (1 - 0.9), rtol=1e-12, atol=1e-15)
+    steps = np.arange(40)
+    np.testing.assert_allclose(h, 0.5 * 2.0 * 0.9 * (1 - 0.9 ** (39 - steps)) / (1 - 0.9), rtol=1e-12, atol=1e-15)
 
 
 @pytest.mark.parametrize(("gamma", "n"), [(0.99, 459), (0.9, 44), (0.8, 21), (0.0, 0)])

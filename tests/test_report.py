@@ -33,9 +33,10 @@ def write_run(
     """``bias``: the bias diagnostic's columns of each evaluation (one dict per row, the same keys in each)."""
     d = root / env / label / f"seed_{seed}"
     d.mkdir(parents=True)
-    cols = list(bias[0]) if bias else []
+    extra = bias or [{} for _ in evals]
+    cols = list(extra[0]) if extra else []
     rows = "".join(
-        f"{s},{r!r},0.0,{r!r} {r!r},1000 1000,{s / 1000}" + "".join(f",{bias[i][c]!r}" for c in cols) + "\n"
+        f"{s},{r!r},0.0,{r!r} {r!r},1000 1000,{s / 1000}" + "".join(f",{extra[i][c]!r}" for c in cols) + "\n"
         for i, (s, r) in enumerate(evals)
     )
     (d / "eval.csv").write_text(EVAL_HEADER.rstrip("\n") + "".join(f",{c}" for c in cols) + "\n" + rows)
