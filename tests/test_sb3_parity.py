@@ -568,7 +568,7 @@ def test_the_loop_runs_in_lockstep_with_sb3s(tmp_path: Path, algo: str) -> None:
     act_theirs = np.array([s["act"] for s in rec.steps])
     np.testing.assert_allclose(act_theirs[:e], act_ours[:e], atol=1e-6)  # the warm-up: the same draws
     gap = np.max(np.abs(act_theirs - act_ours), axis=1)
-    # float32 rounding grows through Adam and the dynamics (measured for SAC: to 4e-5 in 150 updates), orders
+    # float32 rounding grows through Adam and the dynamics (measured: to 9e-6 in 150 updates), orders
     # below what a difference of the loops makes (sampling one transition fewer: 5e-2 within 75 updates)
     assert np.max(gap) < 1e-3, f"the actions parted by {np.max(gap):.2g} at step {int(np.argmax(gap))}"
 
