@@ -321,7 +321,8 @@ class Trainer:
         return {k: _stack([p[k] for p in per_lane]) for k in per_lane[0]}
 
     def _postfix(self, sps: float | None) -> str:
-        parts = [] if sps is None else [f"{sps:.0f} steps/s"]
+        # progress.csv's sps: environment steps per second of training time (evaluations and checkpoints left out)
+        parts = [] if sps is None else [f"{sps:.0f} steps/s training"]
         evals = [lane.last_eval for _, lane in self._live() if lane.last_eval is not None]
         if evals:
             parts.append(f"eval {np.mean(evals):.1f}" + (f" (mean of {len(evals)} seeds)" if len(evals) > 1 else ""))
@@ -603,7 +604,8 @@ def _stack(arrays: list[np.ndarray]) -> np.ndarray:
 def _progress_bar(total: int, initial: int, enabled: bool) -> Any:
     from tqdm import tqdm
 
-    # disable=None turns the bar off where stderr is not a terminal (CI logs, sweeps)
+    # disable=None turns the bar off where stderr is not a terminal (CI logs, sweeps). One speed only: tqdm's own
+    # rate (wall clock, evaluations included) is left out of the bar; the postfix gives progress.csv's sps
     return tqdm(
         total=total,
         initial=initial,
@@ -612,6 +614,7 @@ def _progress_bar(total: int, initial: int, enabled: bool) -> Any:
         smoothing=0.05,
         disable=None if enabled else True,
         file=sys.stderr,
+        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]",
     )
 
 
