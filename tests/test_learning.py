@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
 
 from dpsac import Config, train
-from dpsac.config import Algo
+from dpsac.config import Algo, MatmulDtype
 
 from helpers import read_rows
 
@@ -17,18 +19,28 @@ STEPS = 15_000
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed", [0, 1])
+@pytest.mark.parametrize(
+    ("seed", "matmul_dtype"),
+    [(0, "float32"), (1, "float32"), (0, "bfloat16")],  # bfloat16 matmuls (opt-in) must learn as float32's do
+)
 @pytest.mark.parametrize("algo", ["dpsac", "sac", "td3"])
-def test_learns_pendulum(algo: Algo, seed: int, tmp_path: Path) -> None:
+def test_learns_pendulum(algo: Algo, seed: int, matmul_dtype: MatmulDtype, tmp_path: Path) -> None:
     cfg = Config(
-        algo=algo, env="Pendulum-v1", seed=seed, total_steps=STEPS, eval_every=2_500, eval_episodes=5, out=str(tmp_path)
-    )
-    d = train(cfg, progress=False)
+        algo=algo, env="Pendulum-v1", seed=seed, total_steps=STEPS, eval_every=2_500, eval_episodes=5,
+        out=str(tmp_path), matmul_dtype=matmul_dtype,
+    )  # fmt: skip
+    if matmul_dtype == "float32":
+        d = train(cfg, progress=False)
+    else:  # from the command line: dpsac sets XLA's CPU flag for bfloat16 before JAX starts, as for a user
+        argv = ["train", "--algo", algo, "--env", "Pendulum-v1", "--seed", str(seed), "--total-steps", str(STEPS)]
+        argv += ["--eval-every", "2500", "--eval-episodes", "5", "--out", str(tmp_path), "--matmul-dtype", matmul_dtype]
+        subprocess.run([sys.executable, "-m", "dpsac.cli", *argv], check=True, capture_output=True, timeout=1200)
+        d = tmp_path / "Pendulum-v1" / algo / f"seed_{seed}"
     evals = read_rows(d / "eval.csv")
     assert int(evals[-1]["step"]) == STEPS
     final = float(evals[-1]["return_mean"])
     assert final > THRESHOLD, (
-        f"{algo} seed {seed}: final evaluation {final:.1f} (curve: "
+        f"{algo} seed {seed} ({matmul_dtype}): final evaluation {final:.1f} (curve: "
         + ", ".join(f"{r['step']}:{float(r['return_mean']):.0f}" for r in evals)
         + ")"
     )

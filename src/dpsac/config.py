@@ -20,6 +20,7 @@ SelectScope = Literal["sample", "batch"]
 EvalPolicy = Literal["select", "1", "2"]
 Device = Literal["auto", "cpu", "cuda"]
 Impl = Literal["dpsac", "sb3"]
+MatmulDtype = Literal["float32", "bfloat16"]
 
 ALGOS: tuple[str, ...] = get_args(Algo)
 IMPLS: tuple[str, ...] = get_args(Impl)
@@ -90,6 +91,11 @@ class Config:
     log_every: int = _f(1_000, "write a progress.csv row every N environment steps")
     checkpoint_every: int = _f(25_000, "write the resumable checkpoint every N environment steps (and at the end)")
     device: Device = _f("auto", "where JAX runs: auto (GPU if JAX sees one), cpu or cuda")
+    matmul_dtype: MatmulDtype = _f(
+        "float32",
+        "dtype of the networks' matmul inputs: float32, or bfloat16 (accumulated in float32; parameters, optimizer "
+        "and every other operation stay float32) for CPUs with AMX or AVX-512 bf16 and GPUs with tensor cores",
+    )
     threads: int | None = _f(None, "CPU threads for XLA (default: all cores); 1 pins a run to one core, as sweeps do")
     wandb: bool = _f(
         False, "also log to Weights & Biases (pip install 'dpsac[wandb]'); with WANDB_MODE=offline, no network needed"
@@ -209,6 +215,7 @@ def validate(cfg: Config) -> None:
         "eval_policy": get_args(EvalPolicy),
         "device": get_args(Device),
         "impl": get_args(Impl),
+        "matmul_dtype": get_args(MatmulDtype),
     }
     for name, allowed in literal_fields.items():
         value = getattr(cfg, name)

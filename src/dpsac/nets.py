@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -15,6 +16,14 @@ import jax.numpy as jnp
 Array = jax.Array
 # An MLP: one {"w": [M, in, out], "b": [M, out]} per layer.
 MLP = list[dict[str, Array]]
+# The matmul inputs' dtype: None (float32) or jnp.bfloat16 (Config.matmul_dtype)
+MatmulDtype = Any
+
+
+def matmul_dtype(name: str) -> MatmulDtype:
+    """Config.matmul_dtype's name -> what ``mlp`` takes."""
+    return jnp.bfloat16 if name == "bfloat16" else None
+
 
 LOG_STD_MIN, LOG_STD_MAX = -20.0, 2.0  # the bounds of SAC's reference implementation
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -33,11 +42,20 @@ def init_mlp(key: Array, n_members: int, sizes: list[int]) -> MLP:
     return layers
 
 
-def mlp(params: MLP, x: Array) -> Array:
-    """x: [B, in] (the same input for every member) or [M, B, in] -> [M, B, out]; ReLU between layers."""
+def mlp(params: MLP, x: Array, matmul: MatmulDtype = None) -> Array:
+    """x: [B, in] (the same input for every member) or [M, B, in] -> [M, B, out]; ReLU between layers.
+
+    ``matmul``: None multiplies in float32; jnp.bfloat16 casts the matmul inputs alone (the CPU's AMX and the
+    GPU's tensor cores run them several times faster), accumulating in float32: parameters, biases, activations
+    and everything after the matmul stay float32.
+    """
     for i, layer in enumerate(params):
         spec = "bi,mio->mbo" if x.ndim == 2 else "mbi,mio->mbo"
-        x = jnp.einsum(spec, x, layer["w"]) + layer["b"][:, None, :]
+        if matmul is None or i in (0, len(params) - 1):
+            x = jnp.einsum(spec, x, layer["w"])
+        else:
+            x = jnp.einsum(spec, x.astype(matmul), layer["w"].astype(matmul), preferred_element_type=jnp.float32)
+        x = x + layer["b"][:, None, :]
         if i < len(params) - 1:
             x = jax.nn.relu(x)
     return x
@@ -54,9 +72,9 @@ def policy_init(key: Array, n: int, obs_dim: int, act_dim: int, hidden: tuple[in
     return init_mlp(key, n, [obs_dim, *hidden, 2 * act_dim])
 
 
-def policy_dist(params: MLP, obs: Array) -> tuple[Array, Array]:
+def policy_dist(params: MLP, obs: Array, matmul: MatmulDtype = None) -> tuple[Array, Array]:
     """obs [B, obs_dim] -> (mean, log_std), each [K, B, act_dim]."""
-    out = mlp(params, obs)
+    out = mlp(params, obs, matmul)
     mean, log_std = jnp.split(out, 2, axis=-1)
     return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
 
@@ -96,15 +114,15 @@ def critic_init(key: Array, n: int, obs_dim: int, act_dim: int, hidden: tuple[in
     return init_mlp(key, n, [obs_dim + act_dim, *hidden, 1])
 
 
-def q_values(params: MLP, obs: Array, act: Array) -> Array:
+def q_values(params: MLP, obs: Array, act: Array, matmul: MatmulDtype = None) -> Array:
     """obs [B, obs_dim], act [B, act_dim] -> [M, B]: every critic member scores the same (s, a)."""
-    return mlp(params, jnp.concatenate([obs, act], axis=-1))[..., 0]
+    return mlp(params, jnp.concatenate([obs, act], axis=-1), matmul)[..., 0]
 
 
 def actor_init(key: Array, n: int, obs_dim: int, act_dim: int, hidden: tuple[int, ...]) -> MLP:
     return init_mlp(key, n, [obs_dim, *hidden, act_dim])
 
 
-def deterministic_action(params: MLP, obs: Array) -> Array:
+def deterministic_action(params: MLP, obs: Array, matmul: MatmulDtype = None) -> Array:
     """TD3's actor: obs [B, obs_dim] -> tanh(mu(s)) [K, B, act_dim]."""
-    return jnp.tanh(mlp(params, obs))
+    return jnp.tanh(mlp(params, obs, matmul))

@@ -43,6 +43,7 @@ class SACAgent:
         self.spaces = spaces
         self.k = cfg.n_policies
         self.sparse_metrics: frozenset[str] = frozenset()
+        self.matmul = nets.matmul_dtype(cfg.matmul_dtype)
         self.target_entropy = float(-spaces.act_dim if cfg.target_entropy is None else cfg.target_entropy)
         self.policy_tx = optax.adam(cfg.actor_lr)
         self.critic_tx = optax.adam(cfg.critic_lr)
@@ -73,7 +74,7 @@ class SACAgent:
 
     def _sample(self, policy: nets.MLP, obs: Array, key: Array, scope: str) -> tuple[Array, Array, Array, Array]:
         """Sample a_k ~ pi_k(.|s) for every member and select. Returns (a_m [B, A], e [B], logp [K, B], m [B])."""
-        mean, log_std = nets.policy_dist(policy, obs)  # [K, B, A]
+        mean, log_std = nets.policy_dist(policy, obs, self.matmul)  # [K, B, A]
         a, logp = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape))
         m = losses.select(jax.lax.stop_gradient(logp), self.cfg.select, scope)  # type: ignore[arg-type]
         return losses.gather(a, m), losses.gather(logp, m), logp, m
@@ -87,11 +88,11 @@ class SACAgent:
 
         # Critic target (lines 17-19): the selected next action and its log-prob
         a_next, e_next, _, m_next = self._sample(state.policy, next_obs, k_next, cfg.select_scope)
-        q_targ = nets.q_values(state.critic_targ, next_obs, a_next)  # [2, B]
+        q_targ = nets.q_values(state.critic_targ, next_obs, a_next, self.matmul)  # [2, B]
         y = losses.soft_backup(rew, term, q_targ, e_next, self._alpha_of(alpha, m_next), cfg.gamma)
 
         def critic_objective(critic: nets.MLP) -> tuple[Array, Array]:
-            q = nets.q_values(critic, obs, act)
+            q = nets.q_values(critic, obs, act, self.matmul)
             return losses.critic_loss(q, y), q
 
         (c_loss, q), c_grads = jax.value_and_grad(critic_objective, has_aux=True)(state.critic)
@@ -101,7 +102,7 @@ class SACAgent:
         # Policy step (lines 23-26) against the updated critics, whose weights get no gradient here
         def policy_objective(policy: nets.MLP) -> tuple[Array, tuple[Array, Array, Array]]:
             a_m, e, logp, m = self._sample(policy, obs, k_pi, cfg.select_scope)
-            q_pi = nets.q_values(critic, obs, a_m)
+            q_pi = nets.q_values(critic, obs, a_m, self.matmul)
             return losses.policy_loss(self._alpha_of(alpha, m), e, q_pi), (e, logp, m)
 
         (p_loss, (e, logp, m)), p_grads = jax.value_and_grad(policy_objective, has_aux=True)(state.policy)
@@ -147,11 +148,11 @@ class SACAgent:
         """``explore``'s action, its log-prob and temperature, and the critics' estimates of it. obs [B, D]."""
         a, e, logp, m = self._sample(state.policy, obs, key, "sample")
         alpha = jnp.broadcast_to(self._alpha_of(jnp.exp(state.log_alpha), m), e.shape)
-        return Probe(a, e, alpha, nets.q_values(state.critic, obs, a), m, logp)
+        return Probe(a, e, alpha, nets.q_values(state.critic, obs, a, self.matmul), m, logp)
 
     def greedy(self, policy: nets.MLP, obs: Array) -> Array:
         """Deterministic evaluation action (SPEC A4): each member's tanh(mean), chosen by the rule or fixed."""
-        mean, log_std = nets.policy_dist(policy, obs)
+        mean, log_std = nets.policy_dist(policy, obs, self.matmul)
         a, logp = nets.mean_action(mean, log_std)
         if self.cfg.eval_policy == "select":
             m = losses.select(logp, self.cfg.select, "sample")

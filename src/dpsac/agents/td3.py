@@ -33,6 +33,7 @@ class TD3Agent:
         self.spaces = spaces
         self.k = 1
         self.sparse_metrics = frozenset({"policy_loss"})  # only the delayed steps update the actor
+        self.matmul = nets.matmul_dtype(cfg.matmul_dtype)
         self.actor_tx = optax.adam(cfg.actor_lr)
         self.critic_tx = optax.adam(cfg.critic_lr)
 
@@ -57,14 +58,14 @@ class TD3Agent:
         obs, act, rew, next_obs, term = (batch[k] for k in ("obs", "act", "rew", "next_obs", "terminated"))
         key, k_noise = jax.random.split(state.key)
 
-        a_next = nets.deterministic_action(state.actor_targ, next_obs)[0]  # [B, A]
+        a_next = nets.deterministic_action(state.actor_targ, next_obs, self.matmul)[0]  # [B, A]
         a_smooth = losses.td3_target_action(
             a_next, cfg.policy_noise * jax.random.normal(k_noise, a_next.shape), cfg.noise_clip
         )
-        y = losses.td3_backup(rew, term, nets.q_values(state.critic_targ, next_obs, a_smooth), cfg.gamma)
+        y = losses.td3_backup(rew, term, nets.q_values(state.critic_targ, next_obs, a_smooth, self.matmul), cfg.gamma)
 
         def critic_objective(critic: nets.MLP) -> tuple[Array, Array]:
-            q = nets.q_values(critic, obs, act)
+            q = nets.q_values(critic, obs, act, self.matmul)
             return losses.critic_loss(q, y), q
 
         (c_loss, q), c_grads = jax.value_and_grad(critic_objective, has_aux=True)(state.critic)
@@ -77,7 +78,9 @@ class TD3Agent:
             q1 = jax.tree.map(lambda w: w[:1], critic)
 
             def actor_objective(actor: nets.MLP) -> Array:
-                return losses.td3_policy_loss(nets.q_values(q1, obs, nets.deterministic_action(actor, obs)[0])[0])
+                return losses.td3_policy_loss(
+                    nets.q_values(q1, obs, nets.deterministic_action(actor, obs, self.matmul)[0], self.matmul)[0]
+                )
 
             a_loss, a_grads = jax.value_and_grad(actor_objective)(state.actor)
             a_updates, actor_opt = self.actor_tx.update(a_grads, state.actor_opt, state.actor)
@@ -102,7 +105,7 @@ class TD3Agent:
 
     def explore(self, policy: nets.MLP, obs: Array, key: Array) -> Array:
         """mu(s) plus Gaussian exploration noise, clipped to the action range. obs [B, D]."""
-        a = nets.deterministic_action(policy, obs)[0]
+        a = nets.deterministic_action(policy, obs, self.matmul)[0]
         return jnp.clip(a + self.cfg.exploration_noise * jax.random.normal(key, a.shape), -1.0, 1.0)
 
     def probe(self, state: TD3State, obs: Array, key: Array) -> Probe:
@@ -110,10 +113,12 @@ class TD3Agent:
         critics' estimates of it; TD3 has no density and no temperature, so both are 0. obs [B, D]."""
         a = self.greedy(state.actor, obs)
         zeros = jnp.zeros(obs.shape[:1], jnp.float32)
-        return Probe(a, zeros, zeros, nets.q_values(state.critic, obs, a), zeros.astype(jnp.int32), zeros[None])
+        return Probe(
+            a, zeros, zeros, nets.q_values(state.critic, obs, a, self.matmul), zeros.astype(jnp.int32), zeros[None]
+        )
 
     def greedy(self, policy: nets.MLP, obs: Array) -> Array:
-        return nets.deterministic_action(policy, obs)[0]
+        return nets.deterministic_action(policy, obs, self.matmul)[0]
 
     def policy_params(self, state: TD3State) -> nets.MLP:
         return state.actor
