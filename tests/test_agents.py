@@ -564,78 +564,24 @@ def test_the_fast_path_gives_the_plain_updates_losses(algo: str) -> None:
 
 # --- bfloat16 matmuls (opt-in)
 
-BF16_SCRIPT = """
-import json, sys
-import jax
-sys.path.insert(0, {tests!r})
-from test_agents import SPACES, config, make_batch, trees_equal
-from dpsac.agents.sac import SACAgent
-from dpsac.agents.td3 import TD3Agent
-out = {{}}
-for algo in ("dpsac", "td3"):
-    agents = [(TD3Agent if algo == "td3" else SACAgent)(config(algo, matmul_dtype=d), SPACES)
-              for d in ("float32", "bfloat16")]
+
+@pytest.mark.parametrize("algo", ["dpsac", "td3"])
+def test_bfloat16_matmuls_round_the_update_but_keep_it_float32(algo: str) -> None:
+    """matmul_dtype=bfloat16 casts the matmul inputs alone: the state stays float32 and each update's losses agree
+    with float32's to bfloat16 rounding (8 bits of mantissa), yet differ, so the cast really happens."""
+    cfgs = [config(algo), config(algo, matmul_dtype="bfloat16")]
+    agents: list[Any] = [TD3Agent(c, SPACES) if algo == "td3" else SACAgent(c, SPACES) for c in cfgs]
     states = [a.init(jax.random.PRNGKey(0)) for a in agents]
     assert trees_equal(states[0], states[1])
     updates = [jax.jit(a.update) for a in agents]
-    losses = []
     for i in range(3):
         batch = make_batch(40 + i)
-        pairs = [up(s, batch) for up, s in zip(updates, states)]
+        pairs = [up(s, batch) for up, s in zip(updates, states, strict=True)]
         states = [p[0] for p in pairs]
-        losses.append([float(p[1]["critic_loss"]) for p in pairs])
+        loss32, loss16 = (float(p[1]["critic_loss"]) for p in pairs)
+        assert loss16 != loss32 and abs(loss16 - loss32) <= 3e-2 * abs(loss32), (loss32, loss16)
+    assert {x.dtype for x in jax.tree.leaves(states[1])} <= {jnp.dtype(jnp.float32), jnp.dtype(jnp.int32),
+                                                              jnp.dtype(jnp.uint32)}  # fmt: skip
     obs = make_batch(99)["obs"]
-    acts = [a.greedy(a.policy_params(s), obs) for a, s in zip(agents, states)]
-    out[algo] = dict(losses=losses, dtypes=sorted({{str(x.dtype) for x in jax.tree.leaves(states[1])}}),
-                     act_dtype=str(acts[1].dtype), act_gap=float(abs(acts[1] - acts[0]).max()))
-print(json.dumps(out))
-"""
-
-
-def test_bfloat16_matmuls_round_the_update_but_keep_it_float32() -> None:
-    """matmul_dtype=bfloat16 casts the matmul inputs alone: the state stays float32 and each update's losses agree
-    with float32's to bfloat16 rounding (8 bits of mantissa), yet differ, so the cast really happens. In a fresh
-    process, with the XLA flag dpsac sets for it (``device.configure_matmul``) before JAX starts."""
-    import json
-    import os
-    import subprocess
-    import sys
-    from pathlib import Path
-
-    from dpsac.device import YNN_DOT_FLAG
-
-    env = {**os.environ, "JAX_PLATFORMS": "cpu", "XLA_FLAGS": YNN_DOT_FLAG}
-    tests = str(Path(__file__).parent)
-    proc = subprocess.run(
-        [sys.executable, "-c", BF16_SCRIPT.format(tests=tests)], capture_output=True, text=True, env=env, timeout=300
-    )
-    assert proc.returncode == 0, proc.stderr[-2000:]
-    for algo, r in json.loads(proc.stdout.strip().splitlines()[-1]).items():
-        for loss32, loss16 in r["losses"]:
-            assert loss16 != loss32 and abs(loss16 - loss32) <= 3e-2 * abs(loss32), (algo, loss32, loss16)
-        assert set(r["dtypes"]) <= {"float32", "int32", "uint32"} and r["act_dtype"] == "float32", (algo, r)
-        assert 0 < r["act_gap"] < 5e-2, (algo, r["act_gap"])
-
-
-def test_bfloat16_in_a_process_whose_cpu_backend_started_without_its_flag_is_one_line(
-    tmp_path: Any, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """JAX's CPU backend is running here (this test process started it without dpsac's flag): training in
-    bfloat16 then stops with a ConfigError naming the flag, not with XLA's error from deep inside."""
-    import os
-
-    from dpsac import ConfigError, train
-    from dpsac.device import YNN_DOT_FLAG
-
-    cfg = Config(
-        algo="sac", env="toy_envs:PointEnv", out=str(tmp_path), total_steps=300, exploration_steps=100,
-        eval_every=300, eval_episodes=1, hidden=(16, 16), batch_size=32, matmul_dtype="bfloat16",
-    )  # fmt: skip
-    jax.devices()  # the backend is up before train() could set anything
-    monkeypatch.setenv("XLA_FLAGS", os.environ.get("XLA_FLAGS", ""))  # train() adds the flag: undone afterwards
-    if "ynn_fusion_type" in os.environ.get("XLA_FLAGS", ""):
-        train(cfg, progress=False)  # the flag was there from the start: it trains
-        return
-    with pytest.raises(ConfigError, match="matmul_dtype='bfloat16' is invalid in this process") as e:
-        train(cfg, progress=False)
-    assert YNN_DOT_FLAG in str(e.value)
+    acts = [np.asarray(a.greedy(a.policy_params(s), obs)) for a, s in zip(agents, states, strict=True)]
+    assert acts[1].dtype == np.float32 and 0 < np.max(np.abs(acts[1] - acts[0])) < 5e-2

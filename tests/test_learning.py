@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -29,13 +27,7 @@ def test_learns_pendulum(algo: Algo, seed: int, matmul_dtype: MatmulDtype, tmp_p
         algo=algo, env="Pendulum-v1", seed=seed, total_steps=STEPS, eval_every=2_500, eval_episodes=5,
         out=str(tmp_path), matmul_dtype=matmul_dtype,
     )  # fmt: skip
-    if matmul_dtype == "float32":
-        d = train(cfg, progress=False)
-    else:  # from the command line: dpsac sets XLA's CPU flag for bfloat16 before JAX starts, as for a user
-        argv = ["train", "--algo", algo, "--env", "Pendulum-v1", "--seed", str(seed), "--total-steps", str(STEPS)]
-        argv += ["--eval-every", "2500", "--eval-episodes", "5", "--out", str(tmp_path), "--matmul-dtype", matmul_dtype]
-        subprocess.run([sys.executable, "-m", "dpsac.cli", *argv], check=True, capture_output=True, timeout=1200)
-        d = tmp_path / "Pendulum-v1" / algo / f"seed_{seed}"
+    d = train(cfg, progress=False)
     evals = read_rows(d / "eval.csv")
     assert int(evals[-1]["step"]) == STEPS
     final = float(evals[-1]["return_mean"])

@@ -35,11 +35,11 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
-from dpsac.config import Algo, Device
+from dpsac.config import Algo, Device, MatmulDtype
 
 HIDDEN = (256, 256)
 BATCH = 256
-OURS = ("sac", "dpsac", "td3")
+OURS = ("sac", "dpsac", "td3", "sac-bf16", "dpsac-bf16")  # -bf16: --matmul-dtype bfloat16
 THEIRS = ("sb3-sac", "sb3-td3", "sbx-sac", "sbx-td3")
 
 
@@ -50,11 +50,24 @@ def _xla_threads(threads: int, device: str) -> None:
     configure_threads(threads, cast(Device, device))
 
 
+def _split(name: str) -> tuple[str, str]:
+    """'sac-bf16' -> ('sac', 'bfloat16'); 'sac' -> ('sac', 'float32')."""
+    algo, _, suffix = name.partition("-")
+    return algo, "bfloat16" if suffix == "bf16" else "float32"
+
+
 # --- workers: each runs in its own process and prints one JSON line
 
 
 def _worker_ours(
-    algo: str, env_id: str, warmup: int, steps: int, skip: int, seeds: int = 1, device: str = "cpu"
+    algo: str,
+    env_id: str,
+    warmup: int,
+    steps: int,
+    skip: int,
+    seeds: int = 1,
+    device: str = "cpu",
+    matmul: str = "float32",
 ) -> dict[str, Any]:
     """dpsac's trainer, as ``dpsac train`` runs it; ``seeds`` > 1 trains a population in this one process."""
     from dpsac import Config
@@ -76,6 +89,7 @@ def _worker_ours(
             hidden=HIDDEN,
             batch_size=BATCH,
             device=cast(Device, device),
+            matmul_dtype=cast(MatmulDtype, matmul),
             out=out,
         )
         live: list[int] = []
@@ -201,7 +215,7 @@ def _worker_theirs(
     return {"sps": (steps - skip) / (time.perf_counter() - marks["start"])}
 
 
-def _worker_update(algo: str, env_id: str, iters: int) -> dict[str, Any]:
+def _worker_update(algo: str, env_id: str, iters: int, matmul: str = "float32") -> dict[str, Any]:
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -210,7 +224,15 @@ def _worker_update(algo: str, env_id: str, iters: int) -> dict[str, Any]:
     from dpsac.config import Config, resolve
     from dpsac.envs import make_env
 
-    cfg = resolve(Config(algo=cast(Algo, algo), env=env_id, hidden=HIDDEN, batch_size=BATCH))
+    cfg = resolve(
+        Config(
+            algo=cast(Algo, algo),
+            env=env_id,
+            hidden=HIDDEN,
+            batch_size=BATCH,
+            matmul_dtype=cast(MatmulDtype, matmul),
+        )
+    )
     _, spaces = make_env(env_id)
     agent = make_agent(cfg, spaces)
     state = agent.init(jax.random.PRNGKey(0))
@@ -235,16 +257,22 @@ def _worker_update(algo: str, env_id: str, iters: int) -> dict[str, Any]:
     jax.block_until_ready(state)
     ms = (time.perf_counter() - t) / iters * 1e3
     # the update's own layers are [256, 256] matmuls: XLA's rate there is the floor these shapes can reach
-    return {"ms": ms, "flops": flops, "peak_gflops": _matmul_peak(), "layer_gflops": _matmul_peak(HIDDEN[0], 1_000)}
+    return {
+        "ms": ms,
+        "flops": flops,
+        "peak_gflops": _matmul_peak(dtype=matmul),
+        "layer_gflops": _matmul_peak(HIDDEN[0], 1_000, matmul),
+    }
 
 
-def _matmul_peak(n: int = 1024, reps: int = 30) -> float:
-    """float32 GFLOP/s of a jitted [n, n] @ [n, n] matmul at these thread settings (1024: the practical peak)."""
+def _matmul_peak(n: int = 1024, reps: int = 30, dtype: str = "float32") -> float:
+    """GFLOP/s of a jitted [n, n] @ [n, n] matmul at these thread settings (1024: the practical peak); bfloat16:
+    bfloat16 inputs accumulated in float32, as ``--matmul-dtype bfloat16`` multiplies."""
     import jax
     import jax.numpy as jnp
 
-    a = jnp.ones((n, n), jnp.float32)
-    f = jax.jit(lambda x: x @ x)
+    a = jnp.ones((n, n), jnp.bfloat16 if dtype == "bfloat16" else jnp.float32)
+    f = jax.jit(lambda x: jnp.dot(x, x, preferred_element_type=jnp.float32))
     jax.block_until_ready(f(a))
     t = time.perf_counter()
     for _ in range(reps):
@@ -254,7 +282,11 @@ def _matmul_peak(n: int = 1024, reps: int = 30) -> float:
 
 
 def _run_worker(
-    args: list[str], threads: int, device: str = "cpu", core: int | None = None, timeout: float = 3_600
+    args: list[str],
+    threads: int,
+    device: str = "cpu",
+    core: int | None = None,
+    timeout: float = 3_600,
 ) -> dict[str, Any] | str:
     """One benchmark in a fresh process (thread settings take effect only before JAX/PyTorch start).
 
@@ -306,14 +338,15 @@ def run(ns: argparse.Namespace) -> int:
             "\nupdate only (ms per update; floor = XLA's FLOP count / the measured peak of a 1024x1024 matmul; "
             f"'at layer rate': the same FLOPs at the measured rate of one {HIDDEN[0]}x{HIDDEN[0]} layer's matmul)"
         )
-        for algo in ("sac", "dpsac", "td3"):
-            r = _run_worker(["update", algo, env_id, "300"], threads, device)
+        for name in OURS:
+            algo, matmul = _split(name)
+            r = _run_worker(["update", algo, env_id, "300", matmul], threads, device)
             if isinstance(r, str):
-                print(f"  {algo:6s} {r}")
+                print(f"  {name:10s} {r}")
                 continue
             floor = r["flops"] / (r["peak_gflops"] * 1e9) * 1e3
             print(
-                f"  {algo:6s} {r['ms']:7.2f} ms   {r['flops'] / 1e9:.3f} GFLOP   peak {r['peak_gflops']:.0f} GFLOP/s"
+                f"  {name:10s} {r['ms']:7.2f} ms   {r['flops'] / 1e9:.3f} GFLOP   peak {r['peak_gflops']:.0f} GFLOP/s"
                 f"   floor {floor:.2f} ms   {r['ms'] / floor:.2f}x the floor"
                 f"   at layer rate ({r['layer_gflops']:.0f} GFLOP/s) {r['flops'] / r['layer_gflops'] / 1e6:.2f} ms"
             )
@@ -334,14 +367,16 @@ def _ours(
     steps: int | None = None,
     core: int | None = None,
 ) -> dict[str, Any] | str:
+    name, matmul = _split(algo)
     args = [
-        algo,
+        name,
         ns.env,
         str(ns.warmup),
         str(ns.steps if steps is None else steps),
         str(ns.skip),
         str(seeds),
         ns.device,
+        matmul,
     ]
     return _run_worker(["ours", *args], threads, ns.device, core)
 
@@ -357,21 +392,24 @@ def _end_to_end(ns: argparse.Namespace) -> None:
             lib, algo = name.split("-")
             label = f"{lib} {algo}"
             if not _installed(lib):
-                print(f"  {label:12s} not installed (pip install 'dpsac[bench]')")
+                print(f"  {label:16s} not installed (pip install 'dpsac[bench]')")
                 continue
             args = [lib, algo, ns.env, str(ns.warmup), str(ns.steps), str(ns.skip), str(ns.threads)]
             r = _run_worker(["theirs", *args], ns.threads, ns.device)
         if isinstance(r, str):
-            print(f"  {label:12s} {r}")
+            print(f"  {label:16s} {r}")
             continue
         sps[name] = r["sps"]
-        print(f"  {label:12s} {r['sps']:8.1f} steps/s", flush=True)
-    pairs = [(o, t) for o in ("sac", "dpsac", "td3") for t in ("sb3-sac", "sbx-sac", "sb3-td3", "sbx-td3")]
+        print(f"  {label:16s} {r['sps']:8.1f} steps/s", flush=True)
+    pairs = [(o, t) for o in OURS for t in ("sb3-sac", "sbx-sac", "sb3-td3", "sbx-td3")]
     pairs = [(o, t) for o, t in pairs if (o == "td3") == t.endswith("td3") and o in sps and t in sps]
+    if "sac" in sps and "sac-bf16" in sps:
+        pairs.append(("sac-bf16", "sac"))
     if pairs:
         print("\nratios, ours / theirs (measured above, in this one invocation)")
         for ours, theirs in pairs:
-            print(f"  dpsac {ours:5s} / {theirs:8s} {sps[ours] / sps[theirs]:5.2f}x")
+            theirs_name = f"dpsac {theirs}" if theirs in OURS else theirs
+            print(f"  dpsac {ours:10s} / {theirs_name:9s} {sps[ours] / sps[theirs]:5.2f}x")
 
 
 def _population(ns: argparse.Namespace) -> None:
@@ -484,13 +522,15 @@ def main(argv: list[str] | None = None) -> int:
         _xla_threads(int(os.environ.get("DPSAC_BENCH_THREADS", "0")) or 1, os.environ.get("DPSAC_BENCH_DEVICE", "cpu"))
         kind, *rest = argv[1:]
         if kind == "ours":
-            result = _worker_ours(rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]), rest[6])
+            result = _worker_ours(
+                rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]), rest[6], rest[7]
+            )
         elif kind == "theirs":
             result = _worker_theirs(rest[0], rest[1], rest[2], int(rest[3]), int(rest[4]), int(rest[5]), int(rest[6]))
         elif kind == "sweep":
             result = _worker_sweep(rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]))
         else:
-            result = _worker_update(rest[0], rest[1], int(rest[2]))
+            result = _worker_update(rest[0], rest[1], int(rest[2]), rest[3])
         print(json.dumps(result))
         return 0
     ap = argparse.ArgumentParser(

@@ -48,32 +48,6 @@ def configure_threads(threads: int | None, device: Device = "auto") -> None:
         os.environ[var] = str(threads)
 
 
-# XLA's CPU dot runtime (DotThunk) has no BF16 x BF16 -> F32 for the batched layouts an update's gradients take
-# (JAX 0.10: "UNIMPLEMENTED: Unsupported element type for DotThunk::Execute"); YNNPACK's dot fusion runs them
-YNN_DOT_FLAG = "--xla_cpu_experimental_ynn_fusion_type=dot"
-
-
-def configure_matmul(matmul_dtype: str) -> None:
-    """For bfloat16 matmuls, route the CPU's dots through YNNPACK (``YNN_DOT_FLAG``), before JAX's CPU backend
-    starts; float32 runs are left exactly as they are. A GPU ignores the flag."""
-    if matmul_dtype != "bfloat16":
-        return
-    flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_experimental_ynn_fusion_type" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} {YNN_DOT_FLAG}".strip()
-
-
-def bf16_backend_error(e: BaseException) -> ConfigError | None:
-    """The one-line error for an update that XLA's CPU backend could not run in bfloat16 (it started before
-    ``configure_matmul``, as when JAX was used before ``dpsac.train``); None for any other error."""
-    if "DotThunk" not in str(e) or "BF16" not in str(e):
-        return None
-    return ConfigError(
-        "matmul_dtype='bfloat16' is invalid in this process: JAX's CPU backend started before dpsac could set "
-        f"XLA_FLAGS={YNN_DOT_FLAG}; set it in the environment before Python starts, or train from the command line"
-    )
-
-
 def select_device(device: Device) -> Any:
     """The jax.Device for --device; a GPU asked for where JAX sees none is a ConfigError."""
     import jax

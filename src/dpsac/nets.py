@@ -51,14 +51,21 @@ def mlp(params: MLP, x: Array, matmul: MatmulDtype = None) -> Array:
     """
     for i, layer in enumerate(params):
         spec = "bi,mio->mbo" if x.ndim == 2 else "mbi,mio->mbo"
-        if matmul is None or i in (0, len(params) - 1):
-            x = jnp.einsum(spec, x, layer["w"])
-        else:
-            x = jnp.einsum(spec, x.astype(matmul), layer["w"].astype(matmul), preferred_element_type=jnp.float32)
+        x = jnp.einsum(spec, x, layer["w"]) if matmul is None else _members_matmul(x, layer["w"], matmul)
         x = x + layer["b"][:, None, :]
         if i < len(params) - 1:
             x = jax.nn.relu(x)
     return x
+
+
+def _members_matmul(x: Array, w: Array, dtype: MatmulDtype) -> Array:
+    """x [B, in] or [M, B, in] times each member's w [M, in, out] -> [M, B, out], inputs in ``dtype``,
+    accumulated in float32, as one 2-D matmul per member: XLA's CPU runtime runs 2-D bfloat16 dots on the
+    matrix units (AMX), but not every batched layout the gradients take."""
+    m = w.shape[0]
+    xs = [x] * m if x.ndim == 2 else [x[j] for j in range(m)]
+    outs = [jnp.dot(xs[j].astype(dtype), w[j].astype(dtype), preferred_element_type=jnp.float32) for j in range(m)]
+    return jnp.stack(outs)
 
 
 def n_members(params: MLP) -> int:

@@ -259,14 +259,8 @@ class Trainer:
                     args = (self.state, self._sample(), self.acc, _stack([lane.obs for lane in self.lanes]))
                     if self.compile_s is None:
                         t = time.perf_counter()
-                        try:
-                            self.state, self.acc, next_act, self.act_key = self._learn_act(*args, self.act_key)
-                            jax.block_until_ready(self.state)
-                        except Exception as e:
-                            err = devices.bf16_backend_error(e)
-                            if err is None:
-                                raise
-                            raise err from e
+                        self.state, self.acc, next_act, self.act_key = self._learn_act(*args, self.act_key)
+                        jax.block_until_ready(self.state)
                         self.compile_s = time.perf_counter() - t
                         log.info("compiled the update in %.1f s (reported apart from the speed)", self.compile_s)
                         t0 = time.perf_counter()
@@ -728,7 +722,6 @@ def train_population(
             "resume the others alone (--seed K --resume) or start all again with --overwrite"
         )
     devices.configure_threads(cfgs[0].threads, cfgs[0].device)
-    devices.configure_matmul(cfgs[0].matmul_dtype)
     import jax
 
     dev = devices.select_device(cfgs[0].device)
