@@ -242,3 +242,27 @@ def test_policy_dist_clips_log_std() -> None:
     ls_np = np.asarray(ls)
     assert ls_np.min() >= nets.LOG_STD_MIN and ls_np.max() <= nets.LOG_STD_MAX
     assert (ls_np == nets.LOG_STD_MAX).any() or (ls_np == nets.LOG_STD_MIN).any()
+
+
+def test_tanh_eps_is_sb3s_correction_and_caps_a_saturated_action() -> None:
+    """tanh_eps > 0: log(1 - a^2 + eps) from the float32 action, as SB3 and CleanRL compute it; equal to the exact
+    form where the action is far from the bounds, capped at log(eps) per dimension where it saturates."""
+    mean = jnp.array([[[0.3, -1.2, 10.0]]])
+    log_std = jnp.full((1, 1, 3), -1.0)
+    eps = jnp.array([[[0.5, -0.2, 0.1]]])
+    a, exact = nets.sample_squashed(mean, log_std, eps)
+    a_sb3, capped = nets.sample_squashed(mean, log_std, eps, tanh_eps=1e-6)
+    np.testing.assert_array_equal(np.asarray(a), np.asarray(a_sb3))
+    u = np.asarray(mean + jnp.exp(log_std) * eps, np.float64)[0, 0]
+    gauss = -0.5 * (np.asarray(eps, np.float64)[0, 0] ** 2 + math.log(2 * math.pi)) + 1.0
+    sb3 = np.sum(gauss - np.log(1 - np.asarray(a, np.float32)[0, 0].astype(np.float64) ** 2 + 1e-6))
+    np.testing.assert_allclose(float(capped[0, 0]), sb3, rtol=1e-5)
+    # the third dimension saturates (u ~ 10): exact charges 2|u| - 2 log 2 ~ 18.6 nats there, SB3 log(1e-6) ~ 13.8
+    np.testing.assert_allclose(
+        float(exact[0, 0] - capped[0, 0]), 2 * u[2] - 2 * math.log(2) + math.log(1e-6), rtol=1e-3
+    )
+    # far from the bounds the two agree to eps's relative size
+    mean_small = mean.at[..., 2].set(0.0)
+    _, e1 = nets.sample_squashed(mean_small, log_std, eps)
+    _, e2 = nets.sample_squashed(mean_small, log_std, eps, tanh_eps=1e-6)
+    assert abs(float(e1[0, 0] - e2[0, 0])) < 1e-5

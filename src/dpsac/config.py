@@ -131,6 +131,12 @@ class Config:
         "sample", "select per transition (sample) or once per minibatch by mean log-prob (batch)", "SPEC A2"
     )
     alpha_per_policy: bool = _f(False, "one temperature per policy instead of one shared", "SPEC A3")
+    tanh_eps: float = _f(
+        0.0,
+        "tanh correction of the training log-density: 0 is the exact log(1 - tanh(u)^2); > 0 is log(1 - a^2 + eps), "
+        "as Stable-Baselines3 and CleanRL write it with 1e-6, which caps the charge of a saturated action",
+        "SAC v2 (exact); SB3, CleanRL",
+    )
     eval_policy: EvalPolicy = _f(
         "select",
         "acting policy at evaluation: select (the rule on the mean actions), or always policy 1 or 2",
@@ -267,6 +273,7 @@ def validate(cfg: Config) -> None:
     _check(_finite(cfg.tau) and 0 < cfg.tau <= 1, "tau", cfg.tau, "in (0, 1]")
     _check(_finite(cfg.gamma) and 0 <= cfg.gamma <= 1, "gamma", cfg.gamma, "in [0, 1]")
     _check(_finite(cfg.reward_scale), "reward_scale", cfg.reward_scale, "a finite number")
+    _check(_finite(cfg.tanh_eps) and 0 <= cfg.tanh_eps < 1, "tanh_eps", cfg.tanh_eps, "in [0, 1) (0: the exact form)")
     for name in ["exploration_noise", "policy_noise", "noise_clip"]:
         value = getattr(cfg, name)
         _check(_finite(value) and value >= 0, name, value, "a non-negative finite number")

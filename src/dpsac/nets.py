@@ -99,14 +99,18 @@ def _tanh_log_det(u: Array) -> Array:
     return 2.0 * (_LOG_2 - u - jax.nn.softplus(-2.0 * u))
 
 
-def sample_squashed(mean: Array, log_std: Array, eps: Array) -> tuple[Array, Array]:
+def sample_squashed(mean: Array, log_std: Array, eps: Array, tanh_eps: float = 0.0) -> tuple[Array, Array]:
     """Reparameterised sample: u = mean + std * eps, a = tanh(u); returns (a, log pi(a)) over the last axis.
 
     The Gaussian term uses eps itself rather than (u - mean) / std: equal in value and gradient, and exact in
     float32 even where std is tiny (the recomputation loses ~0.5 nats at log_std = -20).
+    ``tanh_eps`` > 0: the tanh correction as Stable-Baselines3 and CleanRL write it, log(1 - a^2 + tanh_eps) from
+    the float32 action, which caps it at log(tanh_eps) per dimension where the action saturates (Config.tanh_eps).
     """
     u = mean + jnp.exp(log_std) * eps
-    return jnp.tanh(u), jnp.sum(-0.5 * (eps**2 + _LOG_2PI) - log_std - _tanh_log_det(u), axis=-1)
+    a = jnp.tanh(u)
+    log_det = _tanh_log_det(u) if tanh_eps == 0.0 else jnp.log(1.0 - a**2 + tanh_eps)
+    return a, jnp.sum(-0.5 * (eps**2 + _LOG_2PI) - log_std - log_det, axis=-1)
 
 
 def mean_action(mean: Array, log_std: Array) -> tuple[Array, Array]:

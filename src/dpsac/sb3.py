@@ -49,6 +49,8 @@ def check_sb3(cfg: Config) -> None:
         )
     if cfg.reward_scale != 1.0:
         raise ConfigError(f"impl=sb3 is invalid with reward_scale={cfg.reward_scale!r}: Stable-Baselines3 has none")
+    if cfg.algo == "sac" and cfg.tanh_eps not in (0.0, 1e-6):
+        raise ConfigError(f"impl=sb3 is invalid with tanh_eps={cfg.tanh_eps!r}: Stable-Baselines3's is 1e-6")
     if cfg.matmul_dtype != "float32":
         raise ConfigError(f"impl=sb3 is invalid with matmul_dtype={cfg.matmul_dtype!r}: Stable-Baselines3 runs float32")
     if cfg.bias_episodes:

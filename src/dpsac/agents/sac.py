@@ -75,7 +75,7 @@ class SACAgent:
     def _sample(self, policy: nets.MLP, obs: Array, key: Array, scope: str) -> tuple[Array, Array, Array, Array]:
         """Sample a_k ~ pi_k(.|s) for every member and select. Returns (a_m [B, A], e [B], logp [K, B], m [B])."""
         mean, log_std = nets.policy_dist(policy, obs, self.matmul)  # [K, B, A]
-        a, logp = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape))
+        a, logp = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape), self.cfg.tanh_eps)
         m = losses.select(jax.lax.stop_gradient(logp), self.cfg.select, scope)  # type: ignore[arg-type]
         return losses.gather(a, m), losses.gather(logp, m), logp, m
 
