@@ -134,6 +134,17 @@ def test_bias_diagnostic_never_changes_training(runs_root: Path, tmp_path: Path)
         assert int(r["bias_steps"]) > 0
 
 
+def test_a_run_with_its_buffer_on_the_device_gives_the_host_buffers_results(runs_root: Path, tmp_path: Path) -> None:
+    """Insertion and sampling inside the jitted step (buffer_device=device) write the same slots and gather the
+    same minibatches as the host buffer: every number of eval.csv and progress.csv is the same."""
+    device = short_run(tmp_path, "dpsac", buffer_device="device")
+    host = run_dir(runs_root, "dpsac")
+    assert without(read_rows(device / "eval.csv"), "wall_time") == without(read_rows(host / "eval.csv"), "wall_time")
+    assert without(read_rows(device / "progress.csv"), "wall_time", "sps") == without(
+        read_rows(host / "progress.csv"), "wall_time", "sps"
+    )
+
+
 def test_another_seed_differs(runs_root: Path, tmp_path: Path) -> None:
     other = short_run(tmp_path, "dpsac", seed=1)
     assert (

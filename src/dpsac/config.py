@@ -21,6 +21,7 @@ EvalPolicy = Literal["select", "1", "2"]
 Device = Literal["auto", "cpu", "cuda"]
 Impl = Literal["dpsac", "sb3"]
 MatmulDtype = Literal["float32", "bfloat16"]
+BufferDevice = Literal["auto", "host", "device"]
 
 ALGOS: tuple[str, ...] = get_args(Algo)
 IMPLS: tuple[str, ...] = get_args(Impl)
@@ -91,6 +92,12 @@ class Config:
     log_every: int = _f(1_000, "write a progress.csv row every N environment steps")
     checkpoint_every: int = _f(25_000, "write the resumable checkpoint every N environment steps (and at the end)")
     device: Device = _f("auto", "where JAX runs: auto (GPU if JAX sees one), cpu or cuda")
+    buffer_device: BufferDevice = _f(
+        "auto",
+        "where the replay buffer's contents live: host (numpy; minibatches sent each step), device (JAX arrays "
+        "beside the networks; insertion and sampling inside the jitted step), or auto (device on a GPU, else host); "
+        "the same minibatches either way",
+    )
     matmul_dtype: MatmulDtype = _f(
         "float32",
         "dtype of the networks' matmul inputs: float32, or bfloat16 (accumulated in float32; parameters, optimizer "
@@ -222,6 +229,7 @@ def validate(cfg: Config) -> None:
         "device": get_args(Device),
         "impl": get_args(Impl),
         "matmul_dtype": get_args(MatmulDtype),
+        "buffer_device": get_args(BufferDevice),
     }
     for name, allowed in literal_fields.items():
         value = getattr(cfg, name)

@@ -19,6 +19,7 @@ import numpy as np
 
 from dpsac import device as devices
 from dpsac import runs
+from dpsac.buffer import FIELDS
 from dpsac.config import Config, ConfigError, resolve
 from dpsac.envs import EnvFactory, EnvSource, check_spaces, make_env
 from dpsac.evaluate import EVAL_COLUMNS, eval_row
@@ -59,14 +60,17 @@ class _Lane:
     progress_log: runs.CSVLog
     tb: Trackers
 
-    def __init__(self, cfg: Config, run_dir: Path, source: EnvSource) -> None:
+    def __init__(self, cfg: Config, run_dir: Path, source: EnvSource, on_device: bool) -> None:
         from dpsac.buffer import ReplayBuffer
 
         self.cfg, self.run_dir = cfg, run_dir
         self.env, self.spaces = make_env(source, cfg.seed)
         # an instance serves training; evaluation gets its own copy, so episodes do not interleave
         self.eval_env, _ = make_env(copy.deepcopy(self.env.unwrapped) if isinstance(source, gym.Env) else source)
-        self.buffer = ReplayBuffer(cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim, cfg.seed)
+        # on_device: the contents go to the trainer's DeviceStore; this one keeps the slots and the generator
+        self.buffer = ReplayBuffer(cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim, cfg.seed, not on_device)
+        self.slot = 0  # where the last transition went
+        self.last: dict[str, Any] = {}  # the last transition, for the DeviceStore
         self.warmup_rng = np.random.Generator(np.random.PCG64([cfg.seed, 1]))  # uniform warm-up actions
         self.episode = 0  # training episodes started
         self.last_eval: float | None = None
@@ -85,7 +89,10 @@ class _Lane:
     def env_step(self, act: np.ndarray) -> None:
         """Act, store the transition, and start the next episode where this one ended."""
         next_obs, rew, terminated, truncated, _ = self.env.step(act)
-        self.buffer.add(self.obs, act, float(rew) * self.cfg.reward_scale, next_obs, bool(terminated))
+        scaled = float(rew) * self.cfg.reward_scale
+        self.slot = self.buffer.add(self.obs, act, scaled, next_obs, bool(terminated))
+        if not self.buffer.stored:
+            self.last = {"obs": self.obs, "act": act, "rew": scaled, "next_obs": next_obs, "terminated": terminated}
         self.ep_return += float(rew)
         self.ep_length += 1
         self.obs = np.asarray(next_obs)
@@ -121,7 +128,8 @@ class Trainer:
         self.cfg, self.progress, self.callbacks = cfgs[0], progress, list(callbacks)
         cfg = self.cfg
         source: EnvSource = cfg.env if env is None else env
-        self.lanes = [_Lane(c, d, source) for c, d in zip(cfgs, run_dirs, strict=True)]
+        self.on_device = on_device = buffer_on_device(cfg)
+        self.lanes = [_Lane(c, d, source, on_device) for c, d in zip(cfgs, run_dirs, strict=True)]
         self.spaces = self.lanes[0].spaces
         self.stopped = False  # a callback asked to stop
         self.signal: int | None = None  # a SIGTERM or SIGINT to honour at the end of the current step
@@ -148,7 +156,28 @@ class Trainer:
             act, key = explore(agent.policy_params(state), obs, key)
             return state, acc, act, key
 
-        self._learn_act = jax.jit(_over_lanes(learn_act, len(self.lanes)), donate_argnums=(0, 2))
+        lanes_learn_act = _over_lanes(learn_act, len(self.lanes))
+        self._learn_act = jax.jit(lanes_learn_act, donate_argnums=(0, 2))
+        if on_device:
+            from dpsac.buffer import DeviceStore
+
+            self.store: DeviceStore | None = DeviceStore(
+                len(self.lanes), cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim
+            )
+
+            def insert_learn_act(
+                state: Any, store: Any, new: Any, slots: Any, idx: Any, acc: Any, obs: Any, key: Any
+            ) -> tuple[Any, Any, Any, Any, Any]:
+                # the step's transitions in, the minibatch out, the update and the next action: one call, and
+                # only the indices and the transitions cross from the host
+                store = DeviceStore.insert(store, new, slots)
+                state, acc, act, key = lanes_learn_act(state, DeviceStore.gather(store, idx), acc, obs, key)
+                return state, store, acc, act, key
+
+            self._insert_learn_act = jax.jit(insert_learn_act, donate_argnums=(0, 1, 5))
+            self._insert = jax.jit(DeviceStore.insert, donate_argnums=0)
+        else:
+            self.store = None
         self._explore = jax.jit(_over_lanes(explore, len(self.lanes)))
         self._greedy = jax.jit(lambda policy, obs: agent.greedy(policy, obs[None])[0])
 
@@ -255,17 +284,19 @@ class Trainer:
                     lane.env_step(acts[i])
                 self.step += 1
 
-                if self.step >= self.update_start:
-                    args = (self.state, self._sample(), self.acc, _stack([lane.obs for lane in self.lanes]))
-                    if self.compile_s is None:
-                        t = time.perf_counter()
-                        self.state, self.acc, next_act, self.act_key = self._learn_act(*args, self.act_key)
-                        jax.block_until_ready(self.state)
-                        self.compile_s = time.perf_counter() - t
-                        log.info("compiled the update in %.1f s (reported apart from the speed)", self.compile_s)
-                        t0 = time.perf_counter()
-                    else:
-                        self.state, self.acc, next_act, self.act_key = self._learn_act(*args, self.act_key)
+                learning = self.step >= self.update_start
+                if learning and self.compile_s is None:
+                    t = time.perf_counter()
+                    next_act = self._learn(learning=True)
+                    jax.block_until_ready(self.state)
+                    self.compile_s = time.perf_counter() - t
+                    log.info("compiled the update in %.1f s (reported apart from the speed)", self.compile_s)
+                    t0 = time.perf_counter()
+                elif learning:
+                    next_act = self._learn(learning=True)
+                elif self.store is not None:
+                    self._learn(learning=False)  # the warm-up's transitions into the DeviceStore
+                if learning:
                     window_updates += cfg.updates_per_step
                 self.train_time += time.perf_counter() - t0
                 bar.update(1)
@@ -310,6 +341,31 @@ class Trainer:
                 lane.eval_log.close()
                 lane.progress_log.close()
                 lane.tb.close()
+
+    def _learn(self, learning: bool) -> Any:
+        """After the step: store (on the device), update and act; returns the next actions (None: no update)."""
+        obs = _stack([lane.obs for lane in self.lanes])
+        if self.store is None:
+            self.state, self.acc, next_act, self.act_key = self._learn_act(
+                self.state, self._sample(), self.acc, obs, self.act_key
+            )
+            return next_act
+        # a diverged seed no longer steps: its last transition is written again where it already is
+        new = {f: _stack([np.asarray(lane.last[f], np.float32) for lane in self.lanes]) for f in FIELDS}
+        slots = np.array([lane.slot for lane in self.lanes], np.int32)
+        if not learning:
+            self.store.arrays = self._insert(self.store.arrays, new, slots)
+            return None
+        self.state, self.store.arrays, self.acc, next_act, self.act_key = self._insert_learn_act(
+            self.state, self.store.arrays, new, slots, self._sample_indices(), self.acc, obs, self.act_key
+        )
+        return next_act
+
+    def _sample_indices(self) -> np.ndarray:
+        """Each seed's minibatch slots [S, B] ([S, U, B] with U updates per step), drawn as ``_sample`` draws."""
+        u, b = self.cfg.updates_per_step, self.cfg.batch_size
+        per_lane = [np.stack([lane.buffer.sample_indices(b) for _ in range(u)]) for lane in self.lanes]
+        return np.stack([p[0] if u == 1 else p for p in per_lane])
 
     def _sample(self) -> dict[str, np.ndarray]:
         """Each seed's minibatch, stacked [S, B, ...]; with U updates per step, U of them [S, U, B, ...]."""
@@ -461,7 +517,8 @@ class Trainer:
     def _checkpoint(self) -> None:
         for i, lane in self._live():
             arrays = runs.flatten_named(self._lane_of(self.state, i), "agent")
-            arrays.update({f"buffer.{k}": v for k, v in lane.buffer.state_arrays().items()})
+            contents = lane.buffer.state_arrays() if self.store is None else self.store.lane_arrays(i, lane.buffer.size)
+            arrays.update({f"buffer.{k}": v for k, v in contents.items()})
             arrays["act_key"] = np.asarray(self.act_key[i])
             meta = {
                 "step": self.step,
@@ -513,9 +570,10 @@ class Trainer:
                 log.warning("%s goes back to its checkpoint at step %d, where all seeds have one", lane.run_dir, step)
             try:
                 states.append(runs.unflatten_named(self._lane_of(self.state, i), arrays, "agent"))
-                lane.buffer.load_state(
-                    {k[len("buffer.") :]: v for k, v in arrays.items() if k.startswith("buffer.")}, meta["buffer"]
-                )
+                contents = {k[len("buffer.") :]: v for k, v in arrays.items() if k.startswith("buffer.")}
+                lane.buffer.load_state(contents, meta["buffer"])
+                if self.store is not None:
+                    self.store.load_lane(i, contents)
                 act_keys.append(jnp.asarray(arrays["act_key"]))
                 lane.warmup_rng.bit_generator.state = meta["warmup_rng"]
             except (KeyError, ValueError, TypeError) as e:
@@ -594,6 +652,15 @@ def _over_lanes(f: Callable[..., Any], n: int) -> Callable[..., Any]:
         return jax.tree.map(lambda x: x[None], f(*jax.tree.map(lambda x: x[0], args)))
 
     return one
+
+
+def buffer_on_device(cfg: Config) -> bool:
+    """Config.buffer_device resolved: auto puts the buffer on the device where JAX runs on a GPU."""
+    if cfg.buffer_device != "auto":
+        return cfg.buffer_device == "device"
+    import jax
+
+    return jax.default_backend() not in ("cpu",)
 
 
 def _stack(arrays: list[np.ndarray]) -> np.ndarray:
