@@ -35,11 +35,12 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, cast
 
-from dpsac.config import Algo, Device, MatmulDtype
+from dpsac.config import Algo, BufferDevice, Device, MatmulDtype
 
 HIDDEN = (256, 256)
 BATCH = 256
-OURS = ("sac", "dpsac", "td3", "sac-bf16", "dpsac-bf16")  # -bf16: --matmul-dtype bfloat16
+# -bf16: --matmul-dtype bfloat16; -devbuf: --buffer-device device
+OURS = ("sac", "dpsac", "td3", "sac-bf16", "dpsac-bf16", "sac-devbuf")
 THEIRS = ("sb3-sac", "sb3-td3", "sbx-sac", "sbx-td3")
 
 
@@ -50,10 +51,10 @@ def _xla_threads(threads: int, device: str) -> None:
     configure_threads(threads, cast(Device, device))
 
 
-def _split(name: str) -> tuple[str, str]:
-    """'sac-bf16' -> ('sac', 'bfloat16'); 'sac' -> ('sac', 'float32')."""
+def _split(name: str) -> tuple[str, str, str]:
+    """'sac-bf16' -> ('sac', 'bfloat16', 'auto'); 'sac-devbuf' -> ('sac', 'float32', 'device')."""
     algo, _, suffix = name.partition("-")
-    return algo, "bfloat16" if suffix == "bf16" else "float32"
+    return algo, "bfloat16" if suffix == "bf16" else "float32", "device" if suffix == "devbuf" else "auto"
 
 
 # --- workers: each runs in its own process and prints one JSON line
@@ -68,6 +69,7 @@ def _worker_ours(
     seeds: int = 1,
     device: str = "cpu",
     matmul: str = "float32",
+    buffer_device: str = "auto",
 ) -> dict[str, Any]:
     """dpsac's trainer, as ``dpsac train`` runs it; ``seeds`` > 1 trains a population in this one process."""
     from dpsac import Config
@@ -90,6 +92,7 @@ def _worker_ours(
             batch_size=BATCH,
             device=cast(Device, device),
             matmul_dtype=cast(MatmulDtype, matmul),
+            buffer_device=cast(BufferDevice, buffer_device),
             out=out,
         )
         live: list[int] = []
@@ -339,7 +342,9 @@ def run(ns: argparse.Namespace) -> int:
             f"'at layer rate': the same FLOPs at the measured rate of one {HIDDEN[0]}x{HIDDEN[0]} layer's matmul)"
         )
         for name in OURS:
-            algo, matmul = _split(name)
+            algo, matmul, where = _split(name)
+            if where == "device":
+                continue  # the update alone does not touch the buffer
             r = _run_worker(["update", algo, env_id, "300", matmul], threads, device)
             if isinstance(r, str):
                 print(f"  {name:10s} {r}")
@@ -367,7 +372,7 @@ def _ours(
     steps: int | None = None,
     core: int | None = None,
 ) -> dict[str, Any] | str:
-    name, matmul = _split(algo)
+    name, matmul, where = _split(algo)
     args = [
         name,
         ns.env,
@@ -377,6 +382,7 @@ def _ours(
         str(seeds),
         ns.device,
         matmul,
+        where,
     ]
     return _run_worker(["ours", *args], threads, ns.device, core)
 
@@ -403,8 +409,7 @@ def _end_to_end(ns: argparse.Namespace) -> None:
         print(f"  {label:16s} {r['sps']:8.1f} steps/s", flush=True)
     pairs = [(o, t) for o in OURS for t in ("sb3-sac", "sbx-sac", "sb3-td3", "sbx-td3")]
     pairs = [(o, t) for o, t in pairs if (o == "td3") == t.endswith("td3") and o in sps and t in sps]
-    if "sac" in sps and "sac-bf16" in sps:
-        pairs.append(("sac-bf16", "sac"))
+    pairs += [(o, "sac") for o in ("sac-bf16", "sac-devbuf") if o in sps and "sac" in sps]
     if pairs:
         print("\nratios, ours / theirs (measured above, in this one invocation)")
         for ours, theirs in pairs:
@@ -523,7 +528,7 @@ def main(argv: list[str] | None = None) -> int:
         kind, *rest = argv[1:]
         if kind == "ours":
             result = _worker_ours(
-                rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]), rest[6], rest[7]
+                rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]), rest[6], rest[7], rest[8]
             )
         elif kind == "theirs":
             result = _worker_theirs(rest[0], rest[1], rest[2], int(rest[3]), int(rest[4]), int(rest[5]), int(rest[6]))
