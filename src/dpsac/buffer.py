@@ -107,9 +107,10 @@ class ReplayBuffer:
 class DeviceStore:
     """The contents of a population's buffers on the accelerator: each field [S, capacity, ...] float32.
 
-    ``insert`` and ``gather`` are traced into the trainer's one jitted call per environment step (the new
-    transitions go in, the minibatch is gathered there, nothing is sent back); the slots and indices come from
-    each seed's ``ReplayBuffer(stored=False)``, which keeps the bookkeeping and the generator.
+    ``insert`` (in place, the store donated) and ``gather`` (inside the jitted update) run where the networks
+    are: per environment step only the new transitions and the minibatch's indices cross from the host, and
+    nothing is sent back. The slots and indices come from each seed's ``ReplayBuffer(stored=False)``, which
+    keeps the bookkeeping and the generator.
     """
 
     def __init__(self, n_seeds: int, capacity: int, obs_dim: int, act_dim: int) -> None:

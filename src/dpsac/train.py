@@ -165,16 +165,15 @@ class Trainer:
                 len(self.lanes), cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim
             )
 
-            def insert_learn_act(
-                state: Any, store: Any, new: Any, slots: Any, idx: Any, acc: Any, obs: Any, key: Any
-            ) -> tuple[Any, Any, Any, Any, Any]:
-                # the step's transitions in, the minibatch out, the update and the next action: one call, and
-                # only the indices and the transitions cross from the host
-                store = DeviceStore.insert(store, new, slots)
-                state, acc, act, key = lanes_learn_act(state, DeviceStore.gather(store, idx), acc, obs, key)
-                return state, store, acc, act, key
+            def gather_learn_act(
+                state: Any, store: Any, idx: Any, acc: Any, obs: Any, key: Any
+            ) -> tuple[Any, Any, Any, Any]:
+                # the minibatch gathered where the buffer lives, the update and the next action: only the indices
+                # cross from the host. The step's transitions go in by a call of their own (``_insert``): traced
+                # into this one, XLA copied the whole store every step (50 ms a step for a 1M-transition buffer)
+                return lanes_learn_act(state, DeviceStore.gather(store, idx), acc, obs, key)
 
-            self._insert_learn_act = jax.jit(insert_learn_act, donate_argnums=(0, 1, 5))
+            self._gather_learn_act = jax.jit(gather_learn_act, donate_argnums=(0, 3))
             self._insert = jax.jit(DeviceStore.insert, donate_argnums=0)
         else:
             self.store = None
@@ -353,11 +352,11 @@ class Trainer:
         # a diverged seed no longer steps: its last transition is written again where it already is
         new = {f: _stack([np.asarray(lane.last[f], np.float32) for lane in self.lanes]) for f in FIELDS}
         slots = np.array([lane.slot for lane in self.lanes], np.int32)
+        self.store.arrays = self._insert(self.store.arrays, new, slots)  # in place: the store is donated
         if not learning:
-            self.store.arrays = self._insert(self.store.arrays, new, slots)
             return None
-        self.state, self.store.arrays, self.acc, next_act, self.act_key = self._insert_learn_act(
-            self.state, self.store.arrays, new, slots, self._sample_indices(), self.acc, obs, self.act_key
+        self.state, self.acc, next_act, self.act_key = self._gather_learn_act(
+            self.state, self.store.arrays, self._sample_indices(), self.acc, obs, self.act_key
         )
         return next_act
 
