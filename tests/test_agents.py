@@ -585,3 +585,18 @@ def test_bfloat16_matmuls_round_the_update_but_keep_it_float32(algo: str) -> Non
     obs = make_batch(99)["obs"]
     acts = [np.asarray(a.greedy(a.policy_params(s), obs)) for a, s in zip(agents, states, strict=True)]
     assert acts[1].dtype == np.float32 and 0 < np.max(np.abs(acts[1] - acts[0])) < 5e-2
+
+
+def test_bfloat16_update_stacked_over_seeds_runs_as_each_seed_alone() -> None:
+    """A population vmaps the update over seeds, which turns the members' 2-D bfloat16 dots into batched ones:
+    they must still run (XLA's CPU runtime lacks some batched bf16 layouts) and give each seed's own update."""
+    agent, update, state = sac(algo="dpsac", matmul_dtype="bfloat16")
+    other = agent.init(jax.random.PRNGKey(1))
+    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), state, other)
+    batch = make_batch(7)
+    both, metrics = jax.jit(jax.vmap(agent.update, in_axes=(0, None)))(stacked, batch)
+    for i, s in enumerate((state, other)):
+        alone, m = update(s, batch)
+        np.testing.assert_allclose(float(metrics["critic_loss"][i]), float(m["critic_loss"]), rtol=1e-5)
+        for x, y in zip(jax.tree.leaves(alone.policy), jax.tree.leaves(both.policy), strict=True):
+            np.testing.assert_allclose(np.asarray(y)[i], np.asarray(x), atol=1e-6)
