@@ -6,7 +6,8 @@
 #   e2e         DP-SAC, one run, end to end                    target >= 1,000 env-steps/s
 #   population  20 DP-SAC runs, 20 seeds in one process with
 #               their networks stacked (and 1 seed beside it)  target >= 10,000 env-steps/s, all 20 together
-#   update      the update-only microbenchmark on the GPU: ms per update of SAC, DP-SAC and TD3 (no target)
+#   update      the update-only microbenchmark on the GPU: ms per update of SAC, DP-SAC and TD3, and of DP-SAC
+#               with bfloat16 matmuls (tensor cores) (no target)
 #   others      SAC and TD3, one run each, end to end, for comparison (no target)
 # They run in that order, the targets first. Each part has its own time limit (`timeout`), and all of them
 # together DPSAC_GPU_BUDGET seconds (default 270) after the installation, so one slow part cannot eat the
@@ -279,7 +280,7 @@ if wanted e2e; then part e2e 75 "${BENCH[@]}" --only e2e --libs dpsac "${E2E[@]}
 if wanted population; then
   part population 120 "${BENCH[@]}" --only population --population "${POP[@]}" "${POP_ARGS[@]}"
 fi
-if wanted update; then part update 75 "${BENCH[@]}" --only update; fi
+if wanted update; then part update 90 "${BENCH[@]}" --only update --libs sac dpsac td3 dpsac-bf16; fi
 if wanted others; then part others 90 "${BENCH[@]}" --only e2e --libs sac td3 "${OTHERS[@]}"; fi
 
 # --- the summary, from the logs

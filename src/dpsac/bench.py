@@ -341,7 +341,7 @@ def run(ns: argparse.Namespace) -> int:
             "\nupdate only (ms per update; floor = XLA's FLOP count / the measured peak of a 1024x1024 matmul; "
             f"'at layer rate': the same FLOPs at the measured rate of one {HIDDEN[0]}x{HIDDEN[0]} layer's matmul)"
         )
-        for name in OURS:
+        for name in (n for n in OURS if n in ns.libs):
             algo, matmul, where = _split(name)
             if where == "device":
                 continue  # the update alone does not touch the buffer
