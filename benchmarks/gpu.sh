@@ -316,8 +316,9 @@ pop_each=$(pop_sps "$NPOP" 3)
   printf '  %-44s %10s env-steps/s   target >= %6s   %s\n' "DP-SAC, $NPOP seeds in one process, together:" \
     "${pop_all:--}" "$TARGET_POP" "$(judge "$pop_all" "$TARGET_POP")"
   echo "    (${pop_each:--} per seed; the population part's 1-seed run: ${pop_one:--} env-steps/s)"
-  printf '  %-44s sac %s   dpsac %s   td3 %s\n' "update only, ms per update:" \
-    "$(dash "$(update_ms sac)")" "$(dash "$(update_ms dpsac)")" "$(dash "$(update_ms td3)")"
+  printf '  %-44s sac %s   dpsac %s   td3 %s   dpsac-bf16 %s\n' "update only, ms per update:" \
+    "$(dash "$(update_ms sac)")" "$(dash "$(update_ms dpsac)")" "$(dash "$(update_ms td3)")" \
+    "$(dash "$(update_ms dpsac-bf16)")"
   printf '  %-44s sac %s   td3 %s   env-steps/s\n' "SAC and TD3, one run each:" \
     "$(dash "$(e2e_sps others sac)")" "$(dash "$(e2e_sps others td3)")"
   echo "  parts:"
