@@ -79,3 +79,10 @@ def test_a_checkpoint_resumes_with_the_buffer_on_either_side(tmp_path: Path) -> 
     train(cfg.replace(total_steps=700), resume=True, progress=False)
     train(cfg.replace(total_steps=700, out=str(tmp_path / "b")), resume=True, progress=False)
     same_results(d, twin)
+
+
+def test_auto_keeps_the_buffer_on_the_host_where_jax_runs_on_the_cpu() -> None:
+    from dpsac.train import buffer_on_device
+
+    assert not buffer_on_device(Config())  # the tests run JAX on the CPU (conftest)
+    assert buffer_on_device(Config(buffer_device="device")) and not buffer_on_device(Config(buffer_device="host"))
