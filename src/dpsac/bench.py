@@ -448,8 +448,10 @@ def _sweep(ns: argparse.Namespace) -> None:
     n = min(2, cores)
     print(f"\nsweep: {n} DP-SAC runs as `dpsac sweep` (one per core, 1 thread each) against one run on 1 core")
     alone = _ours(ns, "dpsac", 1, steps=ns.pop_steps, core=0)  # on one core, as each sweep run is
+    # the sweep's own process keeps all n cores (threads=n confines nothing): it pins each run to one of them,
+    # and one thread would have confined it, and so both runs, to the first core
     together = _run_worker(
-        ["sweep", "dpsac", ns.env, str(ns.warmup), str(ns.pop_steps), str(ns.skip), str(n)], 1, "cpu"
+        ["sweep", "dpsac", ns.env, str(ns.warmup), str(ns.pop_steps), str(ns.skip), str(n)], n, "cpu"
     )
     if isinstance(alone, str) or isinstance(together, str):
         print(f"  {alone if isinstance(alone, str) else together}")
