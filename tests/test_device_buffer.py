@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pytest
 
 from dpsac import Config, train
 from dpsac.buffer import FIELDS, DeviceStore, ReplayBuffer
@@ -57,6 +58,7 @@ def test_the_store_writes_the_slots_and_gathers_the_indices_the_host_buffer_does
     assert device[0].nbytes == 0  # the bookkeeping alone: no contents on the host
 
 
+@pytest.mark.slow  # 4 short runs, compile-bound: in CI's slow step, to keep the fast suite under 3 minutes
 def test_a_population_with_its_buffers_on_the_device_gives_the_host_buffers_results(tmp_path: Path) -> None:
     cfg = Config(algo="sac", total_steps=300, **TOY)
     host = train_population(cfg.replace(out=str(tmp_path / "host")), [0, 1], progress=False)
@@ -65,6 +67,7 @@ def test_a_population_with_its_buffers_on_the_device_gives_the_host_buffers_resu
         same_results(a, b)
 
 
+@pytest.mark.slow  # 5 short runs, compile-bound: in CI's slow step
 def test_a_checkpoint_resumes_with_the_buffer_on_either_side(tmp_path: Path) -> None:
     """The checkpoint holds the same arrays wherever the buffer lived: a run checkpointed on the host goes on
     with its buffer on the device (and back) exactly as it would have on the host."""
