@@ -18,10 +18,11 @@ STEPS = 15_000
 
 @pytest.mark.slow
 @pytest.mark.parametrize(
-    ("seed", "matmul_dtype"),
-    [(0, "float32"), (1, "float32"), (0, "bfloat16")],  # bfloat16 matmuls (opt-in) must learn as float32's do
+    ("algo", "seed", "matmul_dtype"),
+    [(a, s, "float32") for a in ("dpsac", "sac", "td3") for s in (0, 1)]
+    # bfloat16 matmuls (opt-in) must learn as float32's do; TD3's networks take the same path (test_agents.py)
+    + [("dpsac", 0, "bfloat16"), ("sac", 0, "bfloat16")],
 )
-@pytest.mark.parametrize("algo", ["dpsac", "sac", "td3"])
 def test_learns_pendulum(algo: Algo, seed: int, matmul_dtype: MatmulDtype, tmp_path: Path) -> None:
     cfg = Config(
         algo=algo, env="Pendulum-v1", seed=seed, total_steps=STEPS, eval_every=2_500, eval_episodes=5,
