@@ -23,11 +23,10 @@ WORKER = "--worker"
 
 def worker(algo: str, env_id: str, flat: bool, matmul: str, iters: int) -> dict[str, float]:
     import jax
-    import jax.numpy as jnp
-    import numpy as np
     import optax
 
     from dpsac.agents import make_agent
+    from dpsac.bench import random_batch
     from dpsac.config import Config, resolve
     from dpsac.envs import make_env
 
@@ -39,15 +38,7 @@ def worker(algo: str, env_id: str, flat: bool, matmul: str, iters: int) -> dict[
             if hasattr(agent, name):
                 setattr(agent, name, optax.flatten(getattr(agent, name)))
     state = agent.init(jax.random.PRNGKey(0))
-    rng = np.random.default_rng(0)
-    b = cfg.batch_size
-    batch = {
-        "obs": jnp.asarray(rng.normal(size=(b, spaces.obs_dim)), jnp.float32),
-        "act": jnp.asarray(rng.uniform(-1, 1, (b, spaces.act_dim)), jnp.float32),
-        "rew": jnp.asarray(rng.normal(size=b), jnp.float32),
-        "next_obs": jnp.asarray(rng.normal(size=(b, spaces.obs_dim)), jnp.float32),
-        "terminated": jnp.zeros(b, jnp.float32),
-    }
+    batch = random_batch(spaces.obs_dim, spaces.act_dim, cfg.batch_size)
     update = jax.jit(agent.update, donate_argnums=0)
     losses = []
     for _ in range(5):

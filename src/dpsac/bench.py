@@ -220,8 +220,6 @@ def _worker_theirs(
 
 def _worker_update(algo: str, env_id: str, iters: int, matmul: str = "float32") -> dict[str, Any]:
     import jax
-    import jax.numpy as jnp
-    import numpy as np
 
     from dpsac.agents import make_agent
     from dpsac.config import Config, resolve
@@ -239,14 +237,7 @@ def _worker_update(algo: str, env_id: str, iters: int, matmul: str = "float32") 
     _, spaces = make_env(env_id)
     agent = make_agent(cfg, spaces)
     state = agent.init(jax.random.PRNGKey(0))
-    rng = np.random.default_rng(0)
-    batch = {
-        "obs": jnp.asarray(rng.normal(size=(BATCH, spaces.obs_dim)), jnp.float32),
-        "act": jnp.asarray(rng.uniform(-1, 1, (BATCH, spaces.act_dim)), jnp.float32),
-        "rew": jnp.asarray(rng.normal(size=BATCH), jnp.float32),
-        "next_obs": jnp.asarray(rng.normal(size=(BATCH, spaces.obs_dim)), jnp.float32),
-        "terminated": jnp.zeros(BATCH, jnp.float32),
-    }
+    batch = random_batch(spaces.obs_dim, spaces.act_dim, BATCH)
     compiled = jax.jit(agent.update, donate_argnums=0).lower(state, batch).compile()
     cost = compiled.cost_analysis()
     cost = cost[0] if isinstance(cost, list) else cost
@@ -265,6 +256,21 @@ def _worker_update(algo: str, env_id: str, iters: int, matmul: str = "float32") 
         "flops": flops,
         "peak_gflops": _matmul_peak(dtype=matmul),
         "layer_gflops": _matmul_peak(HIDDEN[0], 1_000, matmul),
+    }
+
+
+def random_batch(obs_dim: int, act_dim: int, batch_size: int) -> dict[str, Any]:
+    """A fixed minibatch (seed 0, nothing terminated) for timing the update alone."""
+    import jax.numpy as jnp
+    import numpy as np
+
+    rng = np.random.default_rng(0)
+    return {
+        "obs": jnp.asarray(rng.normal(size=(batch_size, obs_dim)), jnp.float32),
+        "act": jnp.asarray(rng.uniform(-1, 1, (batch_size, act_dim)), jnp.float32),
+        "rew": jnp.asarray(rng.normal(size=batch_size), jnp.float32),
+        "next_obs": jnp.asarray(rng.normal(size=(batch_size, obs_dim)), jnp.float32),
+        "terminated": jnp.zeros(batch_size, jnp.float32),
     }
 
 
