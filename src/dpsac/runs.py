@@ -1,5 +1,7 @@
 """The run directory: configuration, metrics, evaluations and checkpoints, all written atomically.
 
+The training loop writes through one ``Recorder`` per run directory, at the bottom of this file.
+
 <out>/<env>/<algo>/seed_<k>/
   config.json                 resolved configuration, versions, hardware, git commit, command line
   eval.csv, progress.csv      one row per evaluation / per log interval, appended whole and fsynced
@@ -15,10 +17,12 @@ Nothing is ever pickled: arrays go through safetensors, everything else through 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import importlib.metadata
 import json
 import logging
+import math
 import os
 import platform
 import shutil
@@ -404,3 +408,131 @@ def unflatten_named(template: Any, arrays: dict[str, np.ndarray], prefix: str) -
             )
         leaves.append(jax.numpy.asarray(a))
     return jax.tree_util.tree_unflatten(treedef, leaves)
+
+
+# --- the recorder: what the training loop writes
+
+
+@dataclasses.dataclass
+class Clock:
+    """Where training stands, as status.json and the checkpoint record it."""
+
+    step: int = 0  # environment steps taken (by every seed of a population)
+    train_time: float = 0.0  # seconds spent training, without evaluations, checkpoints and the compile
+    compile_s: float | None = None  # the first update's compile, reported apart from the speed
+
+
+class Recorder:
+    """Everything the training loop writes into one run directory, in one place.
+
+    eval.csv and progress.csv (each row also sent to TensorBoard and W&B), status.json, the checkpoint,
+    divergence.json and the final policy. The loop says what happened and when; the recorder says where it
+    goes. Opened once a resume has cut the logs back to the checkpoint's step (``truncate_logs``).
+    """
+
+    def __init__(
+        self,
+        cfg: Config,
+        run_dir: Path,
+        eval_columns: Sequence[str],
+        progress_columns: Sequence[str],
+        *,
+        update_start: int,
+        population: list[int] | None,
+        purge_step: int | None,
+    ) -> None:
+        from dpsac.trackers import Trackers
+
+        self.cfg, self.run_dir = cfg, run_dir
+        self.update_start, self.population = update_start, population
+        self.eval_log = CSVLog(run_dir / "eval.csv", eval_columns)
+        self.progress_log = CSVLog(run_dir / "progress.csv", progress_columns)
+        self.trackers = Trackers(cfg, run_dir, purge_step=purge_step)  # TensorBoard, and W&B
+
+    def status(self, state: str, clock: Clock, last_eval: float | None, error: str | None = None) -> None:
+        """status.json: running / done / stopped / interrupted / failed / diverged, and how far and how fast."""
+        atomic_write_json(
+            self.run_dir / "status.json",
+            {
+                "state": state,
+                "step": clock.step,
+                "total_steps": self.cfg.total_steps,
+                "last_eval": last_eval,
+                "compile_s": clock.compile_s,
+                "train_time_s": round(clock.train_time, 3),
+                "sps": round(clock.step / clock.train_time, 2) if clock.train_time > 0 else None,
+                "steps_with_updates": max(clock.step - self.update_start, 0),
+                "population": self.population,
+                "error": error,
+                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            },
+        )
+
+    def progress(self, row: dict[str, Any]) -> None:
+        """One progress.csv row; its finite numbers also go to the trackers as train/<column>."""
+        self.progress_log.append(row)
+        for k, v in row.items():
+            if k != "step" and isinstance(v, int | float) and math.isfinite(v):
+                self.trackers.add_scalar(f"train/{k}", v, row["step"])
+
+    def evaluation(self, row: dict[str, Any], return_std: float) -> None:
+        """One eval.csv row; its mean and standard deviation also go to the trackers, flushed at once."""
+        self.eval_log.append(row)
+        self.trackers.add_scalar("eval/return_mean", row["return_mean"], row["step"])
+        self.trackers.add_scalar("eval/return_std", return_std, row["step"])
+        self.trackers.flush()
+
+    def checkpoint(self, clock: Clock, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        """The resumable checkpoint: the arrays, and the metadata with the clock's counters added."""
+        clock_meta = {"step": clock.step, "train_time": clock.train_time, "compile_s": clock.compile_s}
+        save_checkpoint(self.run_dir, arrays, {**clock_meta, **meta})
+
+    def divergence(self, step: int, non_finite: list[str], metrics: dict[str, float]) -> str:
+        """divergence.json, for a run stopped because ``non_finite`` became so; returns the message to raise."""
+        atomic_write_json(
+            self.run_dir / "divergence.json",
+            {"step": step, "non_finite": non_finite, "metrics": {k: repr(v) for k, v in metrics.items()}},
+        )
+        return (
+            f"run diverged at step {step}: {', '.join(non_finite)} became non-finite; diagnostics in "
+            f"{self.run_dir / 'divergence.json'}, last good checkpoint kept"
+        )
+
+    def policy(self, spaces: Any, params: Any, step: int) -> None:
+        """The final deterministic policy (policy.safetensors + policy.json), which ``load_policy`` reads."""
+        from dpsac.policy import save_agent_policy
+
+        save_agent_policy(self.run_dir, self.cfg, spaces, params, step)
+
+    def close(self) -> None:
+        self.eval_log.close()
+        self.progress_log.close()
+        self.trackers.close()
+
+
+def truncate_logs(run_dir: Path, step: int) -> None:
+    """Cut eval.csv and progress.csv back to ``step`` (0: header only), where a resumed run goes on from."""
+    for name in ("eval.csv", "progress.csv"):
+        CSVLog.truncate_after(run_dir / name, step)
+
+
+def population_resume_step(seeds: Sequence[int], run_dirs: Sequence[Path]) -> int | None:
+    """The step the runs of a population (one run: itself) resume at; None: start afresh.
+
+    One run takes its newest checkpoint (``load_checkpoint`` falls back past a corrupt one). A population takes
+    the newest step all its seeds hold a checkpoint of: a kill between two seeds' checkpoint writes leaves some a
+    generation ahead, and they go back to their previous generation. A seed killed before its first checkpoint
+    restarts the population from step 0.
+    """
+    held = [checkpoint_steps(d) for d in run_dirs]
+    if len(run_dirs) == 1:
+        return held[0][0] if held[0] else None
+    common = set.intersection(*map(resumable_steps, held))
+    if not common:
+        where = ", ".join(f"seed {s}: {h or 'none'}" for s, h in zip(seeds, held, strict=True))
+        raise ConfigError(
+            f"cannot resume this population: its seeds hold checkpoints at different steps ({where}); "
+            "resume each seed alone with --seed K --resume"
+        )
+    step = max(common)
+    return None if step == 0 else step

@@ -26,7 +26,6 @@ from dpsac.evaluate import EVAL_COLUMNS, eval_row
 
 if TYPE_CHECKING:
     from dpsac.agents import Agent
-    from dpsac.trackers import Trackers
 
 log = logging.getLogger("dpsac")
 
@@ -54,11 +53,9 @@ def episode_seed(seed: int, episode: int) -> int:
 
 
 class _Lane:
-    """One seed of the population: its task, buffer, random streams, run directory, logs and episode."""
+    """One seed of the population: its task, buffer, random streams and episode, and the recorder of its run."""
 
-    eval_log: runs.CSVLog
-    progress_log: runs.CSVLog
-    tb: Trackers
+    record: runs.Recorder
 
     def __init__(self, cfg: Config, run_dir: Path, source: EnvSource, on_device: bool) -> None:
         from dpsac.buffer import ReplayBuffer
@@ -107,8 +104,8 @@ class Trainer:
     """Trains a population of seeds (one seed is a single run) in lockstep; ``run()`` goes to ``total_steps``.
 
     The seeds' networks are stacked along a leading axis and updated by one vmapped update; each seed has
-    its own task, buffer and random streams, and writes its own run directory exactly as a run alone would.
-    Built by ``train_population()``.
+    its own task, buffer and random streams, and writes its own run directory exactly as a run alone would,
+    through its ``runs.Recorder``. Built by ``train_population()``.
     """
 
     def __init__(
@@ -137,9 +134,7 @@ class Trainer:
         keys = [jax.random.split(jax.random.PRNGKey(c.seed)) for c in cfgs]  # (init, acting) per seed
         self.state = jax.vmap(agent.init)(jnp.stack([k[0] for k in keys]))
         self.act_key = jnp.stack([k[1] for k in keys])
-        self.step = 0  # environment steps taken, by every seed
-        self.train_time = 0.0  # seconds spent training, without evaluation, checkpoints and the compile
-        self.compile_s: float | None = None
+        self.clock = runs.Clock()
         self.update_start = max(cfg.exploration_steps or 0, cfg.batch_size)
 
         def explore(policy: Any, obs: Any, key: Any) -> tuple[Any, Any]:
@@ -197,28 +192,22 @@ class Trainer:
 
         if resume:
             self._restore()
-        from dpsac.trackers import Trackers
-
+        population = [lane.cfg.seed for lane in self.lanes] if len(self.lanes) > 1 else None
         for lane in self.lanes:
-            lane.eval_log = runs.CSVLog(lane.run_dir / "eval.csv", self._eval_columns())
-            lane.progress_log = runs.CSVLog(lane.run_dir / "progress.csv", self._progress_columns())
-            # TensorBoard, and W&B
-            lane.tb = Trackers(lane.cfg, lane.run_dir, purge_step=self.step if resume else None)
-
-    # --- bookkeeping
+            lane.record = runs.Recorder(
+                lane.cfg,
+                lane.run_dir,
+                self._eval_columns(),
+                self._progress_columns(),
+                update_start=self.update_start,
+                population=population,
+                purge_step=self.clock.step if resume else None,
+            )
 
     def _eval_columns(self) -> list[str]:
         from dpsac import bias
 
         return EVAL_COLUMNS + (bias.columns(self.agent.k) if self.cfg.bias_episodes else [])
-
-    def _zero_acc(self) -> dict[str, Any]:
-        import jax.numpy as jnp
-
-        n = len(self.lanes)
-        return {
-            k: (jnp.zeros((n, *s), jnp.float32), jnp.zeros((n, *s), jnp.int32)) for k, s in self.metric_shapes.items()
-        }
 
     def _progress_columns(self) -> list[str]:
         cols = ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length"]
@@ -226,123 +215,114 @@ class Trainer:
             cols += [k] if shape == () else [f"{k}_{i + 1}" for i in range(shape[0])]
         return cols
 
-    def _metric_means(self) -> list[dict[str, float]]:
-        """Each seed's metrics averaged over the logging window so far."""
-        sums = {k: (np.asarray(s), np.asarray(n)) for k, (s, n) in self.acc.items()}
-        out: list[dict[str, float]] = [{} for _ in self.lanes]
-        for k, (s, n) in sums.items():
-            mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
-            for i, m in enumerate(mean):
-                if m.shape == ():
-                    out[i][k] = float(m)
-                else:
-                    out[i].update({f"{k}_{j + 1}": float(v) for j, v in enumerate(m)})
-        return out
-
     def _live(self) -> list[tuple[int, _Lane]]:
         """The seeds still training (not diverged), with their index in the stacked state."""
         return [(i, lane) for i, lane in enumerate(self.lanes) if not lane.diverged]
 
-    # --- the loop
+    # --- the loop, in the order of Algorithm 1
 
     def run(self) -> None:
-        import jax
-
-        cfg = self.cfg
+        cfg, clock = self.cfg, self.clock
         for lane in self.lanes:
-            self._status(lane, "running")
-        bar = _progress_bar(cfg.total_steps, self.step, self.progress)
-        for lane in self.lanes:
+            lane.record.status("running", clock, lane.last_eval)
             lane.reset()
-        window_time, window_step, window_updates = self.train_time, self.step, 0
-        next_act = None  # the next action, computed with the update that preceded it
+        bar = _progress_bar(cfg.total_steps, clock.step, self.progress)
+        window_time, window_step, updates = clock.train_time, clock.step, 0  # the logging window so far
+        next_act = None  # the next actions, computed with the update that preceded them
         try:
             live = self._live()
-            while self.step < cfg.total_steps and live:
+            while clock.step < cfg.total_steps and live:
                 t0 = time.perf_counter()
-                if self.step < cfg.exploration_steps:  # type: ignore[operator]
-                    acts = _stack(
-                        [
-                            lane.warmup_rng.uniform(-1.0, 1.0, self.spaces.act_dim).astype(np.float32)
-                            for lane in self.lanes
-                        ]
-                    )
-                else:
-                    if next_act is None:  # no update before this step (learning has not started)
-                        obs = _stack([lane.obs for lane in self.lanes])
-                        next_act, self.act_key = self._explore(self.agent.policy_params(self.state), obs, self.act_key)
-                    acts, next_act = np.asarray(next_act), None
-                    # NaN parameters show here first: never step the task with them (a diverged seed's are NaN)
-                    if not np.all(np.isfinite(acts[[i for i, _ in live]])):
-                        means = self._metric_means()
-                        for i, lane in live:
-                            if not np.all(np.isfinite(acts[i])):
-                                self._check_finite(lane, means[i], also=("action",))
-                        live = self._live()
+                acts = self._actions(next_act)
+                live = self._live()  # a seed whose action is non-finite stopped
                 for i, lane in live:
-                    lane.env_step(acts[i])
-                self.step += 1
-
-                learning = self.step >= self.update_start
-                if learning and self.compile_s is None:
-                    t = time.perf_counter()
-                    next_act = self._learn(learning=True)
-                    jax.block_until_ready(self.state)
-                    self.compile_s = time.perf_counter() - t
-                    log.info("compiled the update in %.1f s (reported apart from the speed)", self.compile_s)
-                    t0 = time.perf_counter()
-                elif learning:
-                    next_act = self._learn(learning=True)
-                elif self.store is not None:
-                    self._learn(learning=False)  # the warm-up's transitions into the DeviceStore
-                if learning:
-                    window_updates += cfg.updates_per_step
-                self.train_time += time.perf_counter() - t0
+                    lane.env_step(acts[i])  # act, store, and reset where the episode ended
+                clock.step += 1
+                next_act = self._learn(t0)  # update and pick the next actions, once learning has started
                 bar.update(1)
 
-                if self.step % cfg.log_every == 0 or self.step == cfg.total_steps:
+                updates += cfg.updates_per_step if next_act is not None else 0
+                if clock.step % cfg.log_every == 0 or clock.step == cfg.total_steps:
                     # speed over training time alone: evaluations, checkpoints and the compile are not in it
-                    sps = (self.step - window_step) / max(self.train_time - window_time, 1e-9)
-                    self._log_progress(sps, window_updates)
-                    window_time, window_step, window_updates = self.train_time, self.step, 0
+                    sps = (clock.step - window_step) / max(clock.train_time - window_time, 1e-9)
+                    self._log_progress(sps, updates)
                     bar.set_postfix_str(self._postfix(sps), refresh=False)
-                if self.step % cfg.eval_every == 0 or self.step == cfg.total_steps:
+                    window_time, window_step, updates = clock.train_time, clock.step, 0
+                if clock.step % cfg.eval_every == 0 or clock.step == cfg.total_steps:
                     self._evaluate()
                     bar.set_postfix_str(self._postfix(None), refresh=False)
                 halting = self.stopped or self.signal is not None  # a callback or a signal: checkpoint, then stop
-                if self.step % cfg.checkpoint_every == 0 or self.step == cfg.total_steps or halting:
+                if clock.step % cfg.checkpoint_every == 0 or clock.step == cfg.total_steps or halting:
                     self._checkpoint()
                 if self.stopped:
-                    log.info("stopped at step %d: a callback asked to", self.step)
+                    log.info("stopped at step %d: a callback asked to", clock.step)
                     break
                 if self.signal is not None:
-                    raise Interrupted(self.signal, self.step)
+                    raise Interrupted(self.signal, clock.step)
                 live = self._live()
             for i, lane in self._live():
-                self._write_policy(i, lane)
-                self._status(lane, "stopped" if self.stopped else "done")
+                lane.record.policy(self.spaces, self._lane_of(self.agent.policy_params(self.state), i), clock.step)
+                lane.record.status("stopped" if self.stopped else "done", clock, lane.last_eval)
             diverged = [lane for lane in self.lanes if lane.diverged]
             if diverged:
                 raise DivergenceError("; ".join(lane.divergence for lane in diverged))
         except (KeyboardInterrupt, Interrupted):
             for _, lane in self._live():
-                self._status(lane, "interrupted")
+                lane.record.status("interrupted", clock, lane.last_eval)
             raise
         except DivergenceError:
             raise
         except BaseException as e:
             for _, lane in self._live():
-                self._status(lane, "failed", error=f"{type(e).__name__}: {e}")
+                lane.record.status("failed", clock, lane.last_eval, error=f"{type(e).__name__}: {e}")
             raise
         finally:
             bar.close()
             for lane in self.lanes:
-                lane.eval_log.close()
-                lane.progress_log.close()
-                lane.tb.close()
+                lane.record.close()
 
-    def _learn(self, learning: bool) -> Any:
-        """After the step: store (on the device), update and act; returns the next actions (None: no update)."""
+    def _actions(self, next_act: Any) -> np.ndarray:
+        """This step's actions [S, A]: uniform in the warm-up, then the policy's (from the last update's call)."""
+        if self.clock.step < self.cfg.exploration_steps:  # type: ignore[operator]
+            return _stack(
+                [lane.warmup_rng.uniform(-1.0, 1.0, self.spaces.act_dim).astype(np.float32) for lane in self.lanes]
+            )
+        if next_act is None:  # no update before this step (learning has not started)
+            obs = _stack([lane.obs for lane in self.lanes])
+            next_act, self.act_key = self._explore(self.agent.policy_params(self.state), obs, self.act_key)
+        acts = np.asarray(next_act)
+        # NaN parameters show here first: never step the task with them (a diverged seed's are NaN)
+        live = self._live()
+        if not np.all(np.isfinite(acts[[i for i, _ in live]])):
+            means = self._metric_means()
+            for i, lane in live:
+                if not np.all(np.isfinite(acts[i])):
+                    self._check_finite(lane, means[i], also=("action",))
+        return acts
+
+    def _learn(self, t0: float) -> Any:
+        """After the step: store (on the device), update and act; returns the next actions (None: no update).
+
+        Adds the step's time since ``t0`` to the training time; the first update's compile is timed apart.
+        """
+        import jax
+
+        clock = self.clock
+        learning = clock.step >= self.update_start
+        if learning and clock.compile_s is None:
+            t = time.perf_counter()
+            next_act = self._update(learning)
+            jax.block_until_ready(self.state)
+            clock.compile_s = time.perf_counter() - t
+            log.info("compiled the update in %.1f s (reported apart from the speed)", clock.compile_s)
+            t0 = time.perf_counter()
+        else:
+            next_act = self._update(learning) if learning or self.store is not None else None
+        clock.train_time += time.perf_counter() - t0
+        return next_act
+
+    def _update(self, learning: bool) -> Any:
+        """The step's transitions into the DeviceStore (if any) and, once learning, the update and next actions."""
         obs = _stack([lane.obs for lane in self.lanes])
         if self.store is None:
             self.state, self.acc, next_act, self.act_key = self._learn_act(
@@ -375,6 +355,29 @@ class Trainer:
             per_lane.append(draws[0] if u == 1 else {k: np.stack([d[k] for d in draws]) for k in draws[0]})
         return {k: _stack([p[k] for p in per_lane]) for k in per_lane[0]}
 
+    # --- what each event writes, through the lanes' recorders
+
+    def _zero_acc(self) -> dict[str, Any]:
+        import jax.numpy as jnp
+
+        n = len(self.lanes)
+        return {
+            k: (jnp.zeros((n, *s), jnp.float32), jnp.zeros((n, *s), jnp.int32)) for k, s in self.metric_shapes.items()
+        }
+
+    def _metric_means(self) -> list[dict[str, float]]:
+        """Each seed's metrics averaged over the logging window so far."""
+        sums = {k: (np.asarray(s), np.asarray(n)) for k, (s, n) in self.acc.items()}
+        out: list[dict[str, float]] = [{} for _ in self.lanes]
+        for k, (s, n) in sums.items():
+            mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
+            for i, m in enumerate(mean):
+                if m.shape == ():
+                    out[i][k] = float(m)
+                else:
+                    out[i].update({f"{k}_{j + 1}": float(v) for j, v in enumerate(m)})
+        return out
+
     def _postfix(self, sps: float | None) -> str:
         # progress.csv's sps: environment steps per second of training time (evaluations and checkpoints left out)
         parts = [] if sps is None else [f"{sps:.0f} steps/s training"]
@@ -390,8 +393,8 @@ class Trainer:
             metrics = means[i]
             returns, lengths = lane.window_returns, lane.window_lengths
             row: dict[str, Any] = {
-                "step": self.step,
-                "wall_time": round(self.train_time, 3),
+                "step": self.clock.step,
+                "wall_time": round(self.clock.train_time, 3),
                 "sps": round(sps, 2),
                 "updates": updates,
                 "episodes": lane.episode,
@@ -400,12 +403,8 @@ class Trainer:
                 **metrics,
             }
             lane.window_returns, lane.window_lengths = [], []
-            if not self._check_finite(lane, metrics):
-                continue
-            lane.progress_log.append(row)
-            for k, v in row.items():
-                if k != "step" and isinstance(v, int | float) and math.isfinite(v):
-                    lane.tb.add_scalar(f"train/{k}", v, self.step)
+            if self._check_finite(lane, metrics):
+                lane.record.progress(row)
 
     def _check_finite(self, lane: _Lane, metrics: dict[str, float], also: tuple[str, ...] = ()) -> bool:
         """Stop a seed whose loss, Q-value, temperature... (or, via ``also``, action) is non-finite.
@@ -417,16 +416,9 @@ class Trainer:
         bad = [*also, *(k for k, v in metrics.items() if k not in sparse and not math.isfinite(v))]
         if not bad:
             return True
-        runs.atomic_write_json(
-            lane.run_dir / "divergence.json",
-            {"step": self.step, "non_finite": bad, "metrics": {k: repr(v) for k, v in metrics.items()}},
-        )
         lane.diverged = True
-        lane.divergence = (
-            f"run diverged at step {self.step}: {', '.join(bad)} became non-finite; diagnostics in "
-            f"{lane.run_dir / 'divergence.json'}, last good checkpoint kept"
-        )
-        self._status(lane, "diverged")
+        lane.divergence = lane.record.divergence(self.clock.step, bad, metrics)
+        lane.record.status("diverged", self.clock, lane.last_eval)
         if len(self.lanes) > 1:  # the others go on; a run alone says it once, in the DivergenceError
             log.error("seed %d: %s", lane.cfg.seed, lane.divergence)
         return False
@@ -442,30 +434,22 @@ class Trainer:
             def act(o: np.ndarray, policy: Any = policy) -> np.ndarray:
                 return np.asarray(self._greedy(policy, o))
 
-            returns, lengths = run_episodes(
-                act,
-                lane.eval_env,
-                self.cfg.eval_episodes,
-                eval_seed(lane.cfg.seed),
-            )
-            row = eval_row(self.step, returns, lengths, self.train_time)
+            returns, lengths = run_episodes(act, lane.eval_env, self.cfg.eval_episodes, eval_seed(lane.cfg.seed))
+            row = eval_row(self.clock.step, returns, lengths, self.clock.train_time)
             if self.cfg.bias_episodes:
                 row.update(self._bias(i, lane))
             lane.last_eval = row["return_mean"]
-            lane.eval_log.append(row)
-            lane.tb.add_scalar("eval/return_mean", lane.last_eval, self.step)
-            lane.tb.add_scalar("eval/return_std", float(np.std(returns)), self.step)
-            lane.tb.flush()
+            lane.record.evaluation(row, float(np.std(returns)))
             log.info(
                 "%sstep %d: eval return %.1f +- %.1f over %d episodes (%.1f s)",
                 f"seed {lane.cfg.seed}: " if len(self.lanes) > 1 else "",
-                self.step,
+                self.clock.step,
                 lane.last_eval,
                 float(np.std(returns)),
                 len(returns),
                 time.perf_counter() - t,
             )
-            self._status(lane, "running")
+            lane.record.status("running", self.clock, lane.last_eval)
             rows.append((lane, row))
         # after every seed's evaluation, so that a stop leaves the whole population at this step
         for lane, row in rows:
@@ -480,7 +464,7 @@ class Trainer:
         from dpsac import bias
 
         state = self._lane_of(self.state, i)
-        key = jax.random.PRNGKey(bias.key_seed(lane.cfg.seed, self.step))
+        key = jax.random.PRNGKey(bias.key_seed(lane.cfg.seed, self.clock.step))
 
         def probe(obs: np.ndarray) -> bias.Probe:
             nonlocal key
@@ -492,27 +476,6 @@ class Trainer:
         stochastic = self.cfg.algo != "td3"
         return bias.summarise(episodes, self.cfg.gamma, self.agent.k, stochastic, self.cfg.reward_scale)
 
-    # --- persistence
-
-    def _status(self, lane: _Lane, state: str, error: str | None = None) -> None:
-        steps_trained = max(self.step - self.update_start, 0)
-        runs.atomic_write_json(
-            lane.run_dir / "status.json",
-            {
-                "state": state,
-                "step": self.step,
-                "total_steps": self.cfg.total_steps,
-                "last_eval": lane.last_eval,
-                "compile_s": self.compile_s,
-                "train_time_s": round(self.train_time, 3),
-                "sps": round(self.step / self.train_time, 2) if self.train_time > 0 else None,
-                "steps_with_updates": steps_trained,
-                "population": [ln.cfg.seed for ln in self.lanes] if len(self.lanes) > 1 else None,
-                "error": error,
-                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            },
-        )
-
     def _checkpoint(self) -> None:
         for i, lane in self._live():
             arrays = runs.flatten_named(self._lane_of(self.state, i), "agent")
@@ -520,46 +483,26 @@ class Trainer:
             arrays.update({f"buffer.{k}": v for k, v in contents.items()})
             arrays["act_key"] = np.asarray(self.act_key[i])
             meta = {
-                "step": self.step,
                 "episode": lane.episode,
-                "train_time": self.train_time,
-                "compile_s": self.compile_s,
                 "last_eval": lane.last_eval,
                 "buffer": lane.buffer.state_meta(),
                 "warmup_rng": lane.warmup_rng.bit_generator.state,
             }
-            runs.save_checkpoint(lane.run_dir, arrays, meta)
-
-    def _resume_step(self) -> int | None:
-        """The step every seed can resume at: the newest one all hold a checkpoint of; None: start afresh.
-
-        A kill between two seeds' checkpoint writes leaves some a generation ahead; they go back to their
-        previous generation. A seed killed before its first checkpoint restarts the population from step 0.
-        """
-        held = [runs.checkpoint_steps(lane.run_dir) for lane in self.lanes]
-        if len(self.lanes) == 1:
-            return held[0][0] if held[0] else None
-        common = set.intersection(*map(runs.resumable_steps, held))
-        if not common:
-            where = ", ".join(f"seed {lane.cfg.seed}: {h or 'none'}" for lane, h in zip(self.lanes, held, strict=True))
-            raise ConfigError(
-                f"cannot resume this population: its seeds hold checkpoints at different steps ({where}); "
-                "resume each seed alone with --seed K --resume"
-            )
-        step = max(common)
-        return None if step == 0 else step
+            lane.record.checkpoint(self.clock, arrays, meta)
 
     def _restore(self) -> None:
+        """Continue from the checkpoint every seed holds (``runs.population_resume_step``), logs cut back to it."""
         import jax
         import jax.numpy as jnp
 
-        step = self._resume_step()
+        step = runs.population_resume_step(
+            [lane.cfg.seed for lane in self.lanes], [lane.run_dir for lane in self.lanes]
+        )
         if step is None:
             # killed before a first checkpoint: nothing to continue, so start again and keep no stale rows
             for lane in self.lanes:
                 log.warning("%s has no checkpoint to continue: starting it again from step 0", lane.run_dir)
-                for name in ("eval.csv", "progress.csv"):
-                    runs.CSVLog.truncate_after(lane.run_dir / name, 0)
+                runs.truncate_logs(lane.run_dir, 0)
             return
         states, act_keys, metas = [], [], []
         for i, lane in enumerate(self.lanes):
@@ -586,19 +529,10 @@ class Trainer:
         self.state = jax.tree.map(lambda *xs: jnp.stack(xs), *states)
         self.act_key = jnp.stack(act_keys)
         meta = metas[0]
-        self.step = int(meta["step"])
-        self.train_time = float(meta["train_time"])
-        self.compile_s = meta["compile_s"]
+        self.clock = runs.Clock(int(meta["step"]), float(meta["train_time"]), meta["compile_s"])
         for lane in self.lanes:
-            for name in ("eval.csv", "progress.csv"):
-                runs.CSVLog.truncate_after(lane.run_dir / name, self.step)
-            log.info("resumed %s at step %d", lane.run_dir, self.step)
-
-    def _write_policy(self, i: int, lane: _Lane) -> None:
-        from dpsac.policy import save_agent_policy
-
-        policy = self._lane_of(self.agent.policy_params(self.state), i)
-        save_agent_policy(lane.run_dir, lane.cfg, self.spaces, policy, self.step)
+            runs.truncate_logs(lane.run_dir, self.clock.step)
+            log.info("resumed %s at step %d", lane.run_dir, self.clock.step)
 
 
 Learn = Callable[[Any, dict[str, Any], dict[str, Any]], tuple[Any, dict[str, Any]]]

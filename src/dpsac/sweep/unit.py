@@ -146,7 +146,7 @@ def _train_population_locked(
 def _resume_groups(cfgs: Sequence[Config]) -> list[tuple[list[Config], bool]]:
     """The populations ``cfgs`` are trained as, in order, each with whether it resumes.
 
-    A population resumes all its seeds at one checkpoint step (``Trainer._resume_step``), so members with a
+    A population resumes all its seeds at one checkpoint step (``runs.population_resume_step``), so members with a
     checkpoint go together where their checkpoints share a step past 0 (else each would lose its progress);
     members without one start afresh together, after them.
     """
