@@ -600,3 +600,54 @@ def test_bfloat16_update_stacked_over_seeds_runs_as_each_seed_alone() -> None:
         np.testing.assert_allclose(float(metrics["critic_loss"][i]), float(m["critic_loss"]), rtol=1e-5)
         for x, y in zip(jax.tree.leaves(alone.policy), jax.tree.leaves(both.policy), strict=True):
             np.testing.assert_allclose(np.asarray(y)[i], np.asarray(x), atol=1e-6)
+
+
+# --- golden values: what one seed's first updates compute, pinned across versions
+
+# Two updates (TD3: its first actor update included) from PRNGKey(0) on make_batch(0) then make_batch(1), with
+# config()'s 32x32 networks: the second update's metrics (summed over members), and per network the sum of
+# |parameters| and a cosine-weighted sum that also sees a permutation. A change to initialisation, key
+# splitting, the losses or Adam moves them; a refactor must not. Regenerate only for a change meant to alter
+# the numbers, and say so in its commit.
+GOLDEN: dict[str, tuple[dict[str, float], dict[str, tuple[float, float]]]] = {
+    "sac": (
+        {"alpha": 0.19988, "alpha_loss": -7.674579, "critic_loss": 1.353644, "entropy": 1.767595,
+         "logp": -1.767595, "policy_loss": -0.484575, "q": 0.177377, "selected": 1.0},
+        {"policy": (151.3986, -0.08876), "critic": (298.7583, -0.88526), "critic_targ": (298.7814, -0.90173)},
+    ),
+    "dpsac": (
+        {"alpha": 0.19988, "alpha_loss": -8.365931, "critic_loss": 1.368028, "entropy": 2.197076,
+         "logp": -3.737787, "policy_loss": -0.56324, "q": 0.177512, "selected": 1.0},
+        {"policy": (307.0024, 0.63207), "critic": (298.7483, -0.88158), "critic_targ": (298.7813, -0.9017)},
+    ),
+    "td3": (
+        {"critic_loss": 1.300684, "policy_loss": -0.203937, "q": 0.175926},
+        {"actor": (142.1437, -0.7693), "actor_targ": (142.1516, -0.77788), "critic": (298.7404, -0.91224),
+         "critic_targ": (298.7813, -0.90193)},
+    ),
+}  # fmt: skip
+GOLDEN_KEY = [683029726, 1624662641]  # the state's key after two updates: the random stream is pinned too
+
+
+def fingerprint(tree: Any) -> tuple[float, float]:
+    x = np.concatenate([np.asarray(leaf, np.float64).ravel() for leaf in jax.tree.leaves(tree)])
+    return float(np.abs(x).sum()), float((x * np.cos(np.arange(x.size))).sum())
+
+
+@pytest.mark.parametrize("algo", ["sac", "dpsac", "td3"])
+def test_the_first_updates_give_the_pinned_numbers(algo: str) -> None:
+    agent = make_agent(config(algo), SPACES)
+    state = agent.init(jax.random.PRNGKey(0))
+    update = jax.jit(agent.update)
+    for seed in (0, 1):
+        state, metrics = update(state, make_batch(seed))
+    want_metrics, want_nets = GOLDEN[algo]
+    got = {k: float(np.sum(np.asarray(v, np.float64))) for k, v in metrics.items()}
+    assert set(got) == set(want_metrics)
+    for k, want in want_metrics.items():
+        assert got[k] == pytest.approx(want, rel=1e-4, abs=1e-5), k
+    for name, (abs_sum, cos_sum) in want_nets.items():
+        got_abs, got_cos = fingerprint(getattr(state, name))
+        assert got_abs == pytest.approx(abs_sum, rel=1e-5), name
+        assert got_cos == pytest.approx(cos_sum, abs=1e-3), name
+    assert np.asarray(state.key).tolist() == GOLDEN_KEY
