@@ -87,6 +87,30 @@ def test_every_seed_writes_the_run_directory_a_run_alone_writes(population: tupl
 
 
 @pytest.mark.slow
+def test_tasks_in_their_own_processes_step_exactly_as_in_the_trainers(
+    population: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """env_processes: each seed's training task in a spawned process gives the same transitions, updates and
+    evaluations, bit for bit, as the population that stepped its tasks in the trainer's thread."""
+    pop, _ = population
+    train_population(Config(out=str(tmp_path), env_processes=True, **POP), [0, 1, 2], progress=False)
+    for seed in (0, 1, 2):
+        a, b = (load_file(str(seed_dir(d, seed) / "checkpoint" / "state.safetensors")) for d in (pop, tmp_path))
+        assert a.keys() == b.keys()
+        for k in a:
+            np.testing.assert_array_equal(a[k], b[k], err_msg=f"seed {seed}: {k}")
+        rows = [read_rows(seed_dir(d, seed) / "eval.csv") for d in (pop, tmp_path)]
+        assert without(rows[0], "wall_time") == without(rows[1], "wall_time")
+        episodes = [int(r["episodes"]) for r in read_rows(seed_dir(tmp_path, seed) / "progress.csv")]
+        assert episodes[-1] > 1  # resets happened in the task's process too
+
+
+def test_env_processes_refuses_an_instance_before_writing(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="env_processes: an instance cannot move to another process"):
+        train(Config(out=str(tmp_path), env_processes=True, **POP), env=PointEnv(), progress=False)
+    assert not any(tmp_path.iterdir())
+
+
 def test_a_kill_between_two_seeds_checkpoints_resumes_both_at_the_older_step(tmp_path: Path) -> None:
     cfg = Config(out=str(tmp_path), **POP)
     train_population(cfg, [0, 1], progress=False)

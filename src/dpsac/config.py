@@ -98,6 +98,11 @@ class Config:
         "beside the networks; insertion and sampling inside the jitted step), or auto (device on a GPU, else host); "
         "the same minibatches either way",
     )
+    env_processes: bool = _f(
+        False,
+        "step each seed's training task in a process of its own, so that a population's tasks step in parallel "
+        "(for many seeds with spare cores, as on a GPU machine; the same episodes either way)",
+    )
     matmul_dtype: MatmulDtype = _f(
         "float32",
         "dtype of the networks' matmul inputs: float32, or bfloat16 (accumulated in float32; parameters, optimizer "

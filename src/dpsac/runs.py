@@ -43,9 +43,11 @@ log = logging.getLogger("dpsac")
 
 CHECKPOINT, CHECKPOINT_PREV, CHECKPOINT_TMP = "checkpoint", "checkpoint.prev", "checkpoint.tmp"
 # Keys allowed to differ between a run's config.json and the command that resumes it: they do not change
-# what is computed (device and threads change speed, total_steps only where the run stops, out is where
-# the directory was found, wandb only where the scalars are also sent).
-RESUMABLE_CHANGES = frozenset({"total_steps", "device", "threads", "out", "wandb", "wandb_project", "buffer_device"})
+# what is computed (device, threads, buffer_device and env_processes change speed, total_steps only where
+# the run stops, out is where the directory was found, wandb only where the scalars are also sent).
+RESUMABLE_CHANGES = frozenset(
+    {"total_steps", "device", "threads", "out", "wandb", "wandb_project", "buffer_device", "env_processes"}
+)
 
 
 def run_dir_for(out: str | os.PathLike[str], cfg: Config) -> Path:

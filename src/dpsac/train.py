@@ -12,7 +12,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -61,9 +61,15 @@ class _Lane:
         from dpsac.buffer import ReplayBuffer
 
         self.cfg, self.run_dir = cfg, run_dir
-        self.env, self.spaces = make_env(source, cfg.seed)
-        # an instance serves training; evaluation gets its own copy, so episodes do not interleave
-        self.eval_env, _ = make_env(copy.deepcopy(self.env.unwrapped) if isinstance(source, gym.Env) else source)
+        self.task: gym.Env | _TaskProcess
+        if cfg.env_processes:
+            self.task = _TaskProcess(source, cfg.seed)  # the training task; evaluation stays in this process
+            self.eval_env, self.spaces = make_env(source)
+        else:
+            self.task, self.spaces = make_env(source, cfg.seed)
+            # an instance serves training; evaluation gets its own copy, so episodes do not interleave
+            self.eval_env, _ = make_env(copy.deepcopy(self.task.unwrapped) if isinstance(source, gym.Env) else source)
+        self.act = np.zeros(0, np.float32)  # the action sent, until its outcome is received
         # on_device: the contents go to the trainer's DeviceStore; this one keeps the slots and the generator
         self.buffer = ReplayBuffer(cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim, cfg.seed, not on_device)
         self.slot = 0  # where the last transition went
@@ -79,13 +85,23 @@ class _Lane:
         self.window_lengths: list[int] = []
 
     def reset(self) -> None:
-        obs, _ = self.env.reset(seed=episode_seed(self.cfg.seed, self.episode))
+        obs, _ = self.task.reset(seed=episode_seed(self.cfg.seed, self.episode))
         self.obs = np.asarray(obs)
         self.ep_return, self.ep_length = 0.0, 0
 
-    def env_step(self, act: np.ndarray) -> None:
-        """Act, store the transition, and start the next episode where this one ended."""
-        next_obs, rew, terminated, truncated, _ = self.env.step(act)
+    def send(self, act: np.ndarray) -> None:
+        """Start the step with ``act``: in the task's own process it runs while the other seeds' do."""
+        self.act = act
+        if isinstance(self.task, _TaskProcess):
+            self.task.send(act)
+
+    def receive(self) -> None:
+        """Finish the step: store the transition, and start the next episode where this one ended."""
+        act = self.act
+        if isinstance(self.task, _TaskProcess):
+            next_obs, rew, terminated, truncated = self.task.receive()
+        else:
+            next_obs, rew, terminated, truncated, _ = self.task.step(act)
         scaled = float(rew) * self.cfg.reward_scale
         self.slot = self.buffer.add(self.obs, act, scaled, next_obs, bool(terminated))
         if not self.buffer.stored:
@@ -98,6 +114,79 @@ class _Lane:
             self.window_lengths.append(self.ep_length)
             self.episode += 1
             self.reset()
+
+    def close(self) -> None:
+        self.task.close()
+        self.eval_env.close()
+
+
+class _TaskProcess:
+    """A seed's training task in a process of its own, so that a population's tasks step in parallel.
+
+    The same task as in the trainer's process (made by ``make_env`` from the same source and seed, reset with
+    the same seeds), so the seed's episodes are exactly as when it steps in the trainer's thread. Spawned, not
+    forked: the trainer's process runs XLA's threads.
+    """
+
+    def __init__(self, source: EnvSource, seed: int) -> None:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_task_worker, args=(child, source, seed), daemon=True)
+        self.proc.start()
+        child.close()
+        self._answer()  # made, or the error that prevented it
+
+    def _answer(self) -> Any:
+        try:
+            kind, value = self.conn.recv()
+        except EOFError:
+            raise RuntimeError(f"the task's process died (exit code {self.proc.exitcode})") from None
+        if kind == "error":
+            raise RuntimeError(f"the task's process failed: {value}")
+        return value
+
+    def reset(self, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
+        self.conn.send(("reset", seed))
+        return self._answer(), {}
+
+    def send(self, act: np.ndarray) -> None:
+        self.conn.send(("step", act))
+
+    def receive(self) -> tuple[Any, SupportsFloat, bool, bool]:
+        return cast(tuple[Any, SupportsFloat, bool, bool], self._answer())
+
+    def close(self) -> None:
+        if self.proc.is_alive():
+            with contextlib.suppress(OSError):
+                self.conn.send(("close", None))
+            self.proc.join(5)
+        if self.proc.is_alive():
+            self.proc.kill()
+        self.conn.close()
+
+
+def _task_worker(conn: Any, source: EnvSource, seed: int) -> None:
+    """The loop of a ``_TaskProcess``: make the task, then reset and step it as asked until told to close."""
+    try:
+        env, _ = make_env(source, seed)
+        conn.send(("ok", None))
+        while True:
+            cmd, arg = conn.recv()
+            if cmd == "step":
+                next_obs, rew, terminated, truncated, _ = env.step(arg)
+                conn.send(("ok", (np.asarray(next_obs), float(rew), bool(terminated), bool(truncated))))
+            elif cmd == "reset":
+                conn.send(("ok", np.asarray(env.reset(seed=arg)[0])))
+            else:
+                env.close()
+                return
+    except (EOFError, KeyboardInterrupt):  # the trainer is gone or interrupted: it handles the signal
+        return
+    except Exception as e:
+        with contextlib.suppress(OSError):
+            conn.send(("error", f"{type(e).__name__}: {e}"))
 
 
 class Trainer:
@@ -236,7 +325,9 @@ class Trainer:
                 acts = self._actions(next_act)
                 live = self._live()  # a seed whose action is non-finite stopped
                 for i, lane in live:
-                    lane.env_step(acts[i])  # act, store, and reset where the episode ended
+                    lane.send(acts[i])  # act (in parallel, with env_processes)...
+                for _, lane in live:
+                    lane.receive()  # ...store, and reset where the episode ended
                 clock.step += 1
                 next_act = self._learn(t0)  # update and pick the next actions, once learning has started
                 bar.update(1)
@@ -280,6 +371,7 @@ class Trainer:
             bar.close()
             for lane in self.lanes:
                 lane.record.close()
+                lane.close()
 
     def _actions(self, next_act: Any) -> np.ndarray:
         """This step's actions [S, A]: uniform in the warm-up, then the policy's (from the last update's call)."""
@@ -701,6 +793,11 @@ def train_population(
     seeds = list(seeds)
     if not seeds or len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds={seeds} is invalid: give one or more distinct seeds")
+    if isinstance(env, gym.Env) and cfg.env_processes:
+        raise ConfigError(
+            f"env={env!r} is invalid with env_processes: an instance cannot move to another process; "
+            "pass a Gymnasium id or a factory"
+        )
     if isinstance(env, gym.Env) and len(seeds) > 1:
         raise ConfigError(
             f"env={env!r} is invalid for {len(seeds)} seeds: one instance cannot serve several; pass a factory"
