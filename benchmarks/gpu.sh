@@ -9,6 +9,8 @@
 #   update      the update-only microbenchmark on the GPU: ms per update of SAC, DP-SAC and TD3, and of DP-SAC
 #               with bfloat16 matmuls (tensor cores) (no target)
 #   others      SAC and TD3, one run each, end to end, for comparison (no target)
+#   procpop     the population again, each seed's task stepped in a process of its own (--env-processes):
+#               whether parallel stepping pays with this many cores (no target)
 # They run in that order, the targets first. Each part has its own time limit (`timeout`), and all of them
 # together DPSAC_GPU_BUDGET seconds (default 270) after the installation, so one slow part cannot eat the
 # others' time. The step counts keep the whole within about 4 minutes at speeds as low as 300 env-steps/s for
@@ -33,7 +35,7 @@
 # Settings, all optional (environment): OUT (the log folder); PYTHON (the interpreter); DPSAC_GPU_INSTALL
 # (auto, offline, online or none; auto: offline where .whl/ has wheels and the interpreter is CPython 3.12,
 # none in smoke mode, else online); DPSAC_GPU_SITE (the offline target, default /tmp/site); DPSAC_GPU_BUDGET
-# (seconds); DPSAC_GPU_PARTS (a subset of "e2e population update others"); DPSAC_GPU_THREADS (the --threads
+# (seconds); DPSAC_GPU_PARTS (a subset of "e2e population update others procpop"); DPSAC_GPU_THREADS (the --threads
 # of dpsac bench; default: every core, so that no process is pinned to a few of them).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -41,7 +43,7 @@ ROOT=$PWD
 
 SMOKE=${DPSAC_GPU_SMOKE:-0}
 BUDGET=${DPSAC_GPU_BUDGET:-270}
-PARTS=${DPSAC_GPU_PARTS:-e2e population update others}
+PARTS=${DPSAC_GPU_PARTS:-e2e population update others procpop}
 SITE=${DPSAC_GPU_SITE:-/tmp/site}
 KILL_AFTER=10  # seconds between timeout's SIGTERM (a trainer checkpoints and stops) and its SIGKILL
 export PYTHONUNBUFFERED=1 PIP_DISABLE_PIP_VERSION_CHECK=1 PIP_ROOT_USER_ACTION=ignore
@@ -206,8 +208,8 @@ part() {  # part NAME CAP_SECONDS COMMAND...: run COMMAND under a limit, its out
 wanted() { [[ " $PARTS " == *" $1 "* ]]; }
 for p in $PARTS; do
   case $p in
-    e2e | population | update | others | none) ;;
-    *) die "DPSAC_GPU_PARTS: $p is none of e2e, population, update, others (or none)" ;;
+    e2e | population | update | others | procpop | none) ;;
+    *) die "DPSAC_GPU_PARTS: $p is none of e2e, population, update, others, procpop (or none)" ;;
   esac
 done
 
@@ -282,12 +284,15 @@ if wanted population; then
 fi
 if wanted update; then part update 90 "${BENCH[@]}" --only update --libs sac dpsac td3 dpsac-bf16; fi
 if wanted others; then part others 90 "${BENCH[@]}" --only e2e --libs sac td3 "${OTHERS[@]}"; fi
+if wanted procpop; then
+  part procpop 90 "${BENCH[@]}" --only population --population "$NPOP" "${POP_ARGS[@]}" --env-processes
+fi
 
 # --- the summary, from the logs
 
 logf() { if [ -f "$LOGS/$1.log" ]; then cat "$LOGS/$1.log"; fi; }
 e2e_sps() { logf "$1" | awk -v a="$2" '$1 == "dpsac" && $2 == a && $4 == "steps/s" { v = $3 } END { print v }'; }
-pop_sps() { logf population | awk -v n="$1" -v f="$2" '$1 == n && $2 == "seeds" && $4 == "steps/s" { v = $f } END { print v }'; }
+pop_sps() { logf "${3:-population}" | awk -v n="$1" -v f="$2" '$1 == n && $2 == "seeds" && $4 == "steps/s" { v = $f } END { print v }'; }
 update_ms() { logf update | awk -v a="$1" '$1 == a && $3 == "ms" { v = $2 } END { print v }'; }
 dash() { echo "${1:--}"; }
 meets() { awk -v v="$1" -v t="$2" 'BEGIN { exit !(v + 0 >= t + 0) }'; }
@@ -321,8 +326,10 @@ pop_each=$(pop_sps "$NPOP" 3)
     "$(dash "$(update_ms dpsac-bf16)")"
   printf '  %-44s sac %s   td3 %s   env-steps/s\n' "SAC and TD3, one run each:" \
     "$(dash "$(e2e_sps others sac)")" "$(dash "$(e2e_sps others td3)")"
+  printf '  %-44s %10s env-steps/s together\n' "the $NPOP seeds, each task in its own process:" \
+    "$(dash "$(pop_sps "$NPOP" 7 procpop)")"
   echo "  parts:"
-  for p in preflight e2e population update others; do
+  for p in preflight e2e population update others procpop; do
     if [ -n "${STATUS[$p]:-}" ]; then
       echo "    $p: ${STATUS[$p]}"
     else
@@ -335,7 +342,7 @@ exit_code=0
 for pair in "$one:$TARGET_ONE" "$pop_all:$TARGET_POP"; do
   if [ "$SMOKE" != 1 ] && [ -n "${pair%%:*}" ] && ! meets "${pair%%:*}" "${pair##*:}"; then exit_code=2; fi
 done
-for p in e2e population update others; do
+for p in e2e population update others procpop; do
   if wanted "$p"; then
     case ${STATUS[$p]:-missing} in ok*) ;; *) exit_code=1 ;; esac
   fi

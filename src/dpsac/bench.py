@@ -70,6 +70,7 @@ def _worker_ours(
     device: str = "cpu",
     matmul: str = "float32",
     buffer_device: str = "auto",
+    env_processes: bool = False,
 ) -> dict[str, Any]:
     """dpsac's trainer, as ``dpsac train`` runs it; ``seeds`` > 1 trains a population in this one process."""
     from dpsac import Config
@@ -93,6 +94,7 @@ def _worker_ours(
             device=cast(Device, device),
             matmul_dtype=cast(MatmulDtype, matmul),
             buffer_device=cast(BufferDevice, buffer_device),
+            env_processes=env_processes,
             out=out,
         )
         live: list[int] = []
@@ -389,6 +391,7 @@ def _ours(
         ns.device,
         matmul,
         where,
+        str(int(ns.env_processes)),
     ]
     return _run_worker(["ours", *args], threads, ns.device, core)
 
@@ -425,7 +428,8 @@ def _end_to_end(ns: argparse.Namespace) -> None:
 
 def _population(ns: argparse.Namespace) -> None:
     """DP-SAC populations of growing size in one process: aggregate speed, and memory per seed."""
-    print(f"\npopulation: DP-SAC, N seeds in one process, networks stacked ({ns.pop_steps} steps measured)")
+    where = ", each task in its own process" if ns.env_processes else ""
+    print(f"\npopulation: DP-SAC, N seeds in one process, networks stacked{where} ({ns.pop_steps} steps measured)")
     rows = []
     for n in ns.population:
         r = _ours(ns, "dpsac", ns.threads, seeds=n, steps=ns.pop_steps)
@@ -520,6 +524,11 @@ def add_arguments(ap: argparse.ArgumentParser) -> None:
         help="population sizes to train (default: 1 2 4)",
     )
     ap.add_argument(
+        "--env-processes",
+        action="store_true",
+        help="dpsac's runs step each seed's task in a process of its own (dpsac train --env-processes)",
+    )
+    ap.add_argument(
         "--pop-steps",
         type=_at_least(1),
         default=1_500,
@@ -536,7 +545,8 @@ def main(argv: list[str] | None = None) -> int:
         kind, *rest = argv[1:]
         if kind == "ours":
             result = _worker_ours(
-                rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5]), rest[6], rest[7], rest[8]
+                *(rest[0], rest[1], int(rest[2]), int(rest[3]), int(rest[4]), int(rest[5])),
+                *(rest[6], rest[7], rest[8], rest[9] == "1"),
             )
         elif kind == "theirs":
             result = _worker_theirs(rest[0], rest[1], rest[2], int(rest[3]), int(rest[4]), int(rest[5]), int(rest[6]))
