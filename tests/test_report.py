@@ -253,6 +253,38 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     assert "no difference shown" in text and "far ahead" in text
 
 
+def test_compare_window_scores_each_seed_by_the_mean_of_its_last_evaluations(tmp_path: Path) -> None:
+    """--compare-window W: a seed's score at a budget is the mean of its evaluations in (budget - W, budget]."""
+    root = tmp_path / "runs"
+    steps = [25_000, 50_000, 75_000, 100_000]
+    for seed in range(3):
+        a = [10.0 * seed, 100.0 + seed, 200.0 + seed, 300.0 + seed]  # in (50k, 100k]: 250 + seed
+        b = [0.0, 0.0, 400.0, 0.0]  # its 100k evaluation alone is 0; the window's mean is 200
+        write_run(root, "Hopper-v5", "sac", seed, list(zip(steps, a, strict=True)), total=100_000)
+        write_run(root, "Hopper-v5", "sb3-sac", seed, list(zip(steps, b, strict=True)), total=100_000, algo="sac")
+    out = tmp_path / "report"
+    args = ["report", str(root), "--out", str(out), "--budgets", "100000", "--compare", "sac:sb3-sac"]
+    assert main([*args, "--compare-window", "50000", "--bootstrap-reps", "200"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    (c,) = summary["comparisons"]
+    assert c["window"] == 50_000 and summary["options"]["compare_window"] == 50_000
+    assert c["a_stat"]["mean"] == pytest.approx(251.0) and c["b_stat"]["mean"] == pytest.approx(200.0)
+    assert c["mean_difference"]["point"] == pytest.approx(51.0) and c["verdict"] == "SAC ahead"
+    assert "mean of its evaluations in (step - 50k, step]" in (out / "compare.md").read_text()
+    # without the window, the one evaluation at 100k: 301 against 0
+    assert main([*args, "--bootstrap-reps", "200"]) == 0
+    (c,) = json.loads((out / "summary.json").read_text())["comparisons"]
+    assert c["a_stat"]["mean"] == pytest.approx(301.0) and c["b_stat"]["mean"] == pytest.approx(0.0)
+
+
+def test_compare_window_must_not_be_negative(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    root = tmp_path / "runs"
+    write_run(root, "Hopper-v5", "sac", 0, [(5_000, 1.0)])
+    assert main(["report", str(root), "--out", str(tmp_path / "r"), "--compare-window", "-5"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "compare_window=-5 is invalid" in err and "\n" not in err
+
+
 def test_compare_refuses_a_malformed_pair(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     root = tmp_path / "runs"
     write_run(root, "Hopper-v5", "sac", 0, [(5_000, 1.0)])

@@ -318,6 +318,14 @@ def _add_report_parser(sub: Any) -> None:
         help="label pairs to compare on each task at each budget, into compare.md: means, IQMs, the difference "
         "A - B with its 95%% stratified-bootstrap interval, IQM(A) / IQM(B); e.g. sac:sb3-sac dpsac:sac",
     )
+    rp.add_argument(
+        "--compare-window",
+        type=int,
+        default=0,
+        metavar="STEPS",
+        help="score each seed in compare.md by the mean of its evaluations in (budget - STEPS, budget], less at "
+        "the mercy of one evaluation's noise (default: 0, the one evaluation at the budget)",
+    )
     rp.add_argument("--seed", type=int, default=0, help="seed of the bootstraps (default: 0)")
 
 
@@ -499,6 +507,7 @@ def cmd_report(ns: argparse.Namespace) -> int:
         reference_scores=parse_scores("reference", ns.reference_scores),
         seed=ns.seed,
         compare=tuple(parse_pairs(ns.compare)),
+        compare_window=ns.compare_window,
     )
     summary = make_report(ns.runs, ns.out, options)
     for note in summary["notes"] + summary["aggregate_notes"] + summary["compare_notes"]:

@@ -53,6 +53,8 @@ class ReportOptions:
         seed: the seed of every bootstrap, so that a report is reproducible.
         compare: (A, B) label pairs to compare on each task at each budget, into ``compare.md``
             (``--compare A:B``).
+        compare_window: where > 0, each seed's score in ``compare.md`` is the mean of its evaluations in
+            (budget - compare_window, budget] instead of the one at the budget (``--compare-window``).
     """
 
     bootstrap_band: bool = False  # shade the 95% bootstrap CI of each curve's mean too
@@ -62,10 +64,15 @@ class ReportOptions:
     reference_scores: Mapping[str, float] = field(default_factory=dict)
     seed: int = 0  # of the bootstraps, so that a report is reproducible
     compare: tuple[tuple[str, str], ...] = ()  # (A, B) label pairs for compare.md
+    compare_window: int = 0  # steps: compare.md's scores averaged over the evaluations in (budget - window, budget]
 
     def validate(self) -> None:
         if not isinstance(self.reps, int) or self.reps < 1:
             raise ConfigError(f"bootstrap_reps={self.reps!r} is invalid: must be a positive integer")
+        if not isinstance(self.compare_window, int) or self.compare_window < 0:
+            raise ConfigError(
+                f"compare_window={self.compare_window!r} is invalid: must be 0 (off) or a positive number of steps"
+            )
         for b in self.budgets:
             if not isinstance(b, int) or b <= 0:
                 raise ConfigError(f"budget={b!r} is invalid: must be a positive number of steps")
@@ -241,9 +248,11 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             bias_markdown([(bg, biases[(bg.env, bg.label)]) for bg in bgroups], bias_notes, header)
         )
         files += ["bias.md", *(p.name for p in plot_bias(bgroups, out / "bias", colours(labels)))]
-    comparisons, compare_notes = compare(groups, options.compare, options.budgets, options.reps, options.seed)
+    comparisons, compare_notes = compare(
+        groups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
+    )
     if options.compare:
-        (out / "compare.md").write_text(compare_markdown(comparisons, compare_notes, header))
+        (out / "compare.md").write_text(compare_markdown(comparisons, compare_notes, header, options.compare_window))
         files.append("compare.md")
     if agg is not None:
         files += [p.name for p in plot_aggregate(agg, out / "aggregate")]
@@ -258,6 +267,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
                 "budgets": list(options.budgets),
                 "seed": options.seed,
                 "compare": [list(p) for p in options.compare],
+                "compare_window": options.compare_window,
             },
             "runs": [_run_summary(r) for r in all_runs],
             "groups": [

@@ -54,6 +54,7 @@ class Comparison:
     b_iqm: tuple[float, float, float]
     diff: tuple[float, float, float]  # mean(A) - mean(B), CI low, CI high
     iqm_ratio: float  # IQM(A) / IQM(B)
+    window: int = 0  # each seed's score: the mean of its evaluations in (step - window, step]; 0: the one at step
 
     @property
     def verdict(self) -> str:
@@ -82,6 +83,7 @@ class Comparison:
             "b_iqm": ci(self.b_iqm),
             "mean_difference": ci(self.diff),
             "iqm_ratio": self.iqm_ratio,
+            "window": self.window,
             "verdict": self.verdict,
         }
 
@@ -93,9 +95,17 @@ def _interval(samples: np.ndarray) -> tuple[float, float]:
 
 
 def compare(
-    groups: Sequence[Group], pairs: Sequence[tuple[str, str]], budgets: Sequence[int], reps: int, seed: int
+    groups: Sequence[Group],
+    pairs: Sequence[tuple[str, str]],
+    budgets: Sequence[int],
+    reps: int,
+    seed: int,
+    window: int = 0,
 ) -> tuple[list[Comparison], list[str]]:
-    """Every pair on every task where both labels have runs, at every budget both reached; and notes on the rest."""
+    """Every pair on every task where both labels have runs, at every budget both reached; and notes on the rest.
+
+    ``window`` > 0: each seed's score at a budget is the mean of its evaluations in (budget - window, budget].
+    """
     by_key = {(g.env, g.label): g for g in groups if g.has_curve}
     out: list[Comparison] = []
     notes: list[str] = []
@@ -110,7 +120,7 @@ def compare(
                 notes.append(f"compare {a}:{b} on {env}: no runs of {a if ga is None else b}")
                 continue
             for budget in budgets:
-                va, vb = ga.values_at(budget), gb.values_at(budget)
+                va, vb = ga.window_at(budget, window), gb.window_at(budget, window)
                 if va is None or vb is None:
                     notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
                     continue
@@ -134,6 +144,7 @@ def compare(
                         b_iqm=(ib, *_interval(iqm(rb))),
                         diff=(float(xa.mean() - xb.mean()), *_interval(d)),
                         iqm_ratio=ia / ib if ib != 0 else math.nan,
+                        window=window,
                     )
                 )
     return out, notes
@@ -148,8 +159,16 @@ def _ci(t: tuple[float, float, float]) -> str:
     return f"{t[0]:.0f} [{t[1]:.0f}, {t[2]:.0f}]"
 
 
-def compare_markdown(comparisons: Sequence[Comparison], notes: Sequence[str], header: Sequence[str]) -> str:
+def compare_markdown(
+    comparisons: Sequence[Comparison], notes: Sequence[str], header: Sequence[str], window: int = 0
+) -> str:
     lines = ["# Pairwise comparisons", "", *(f"{h}\n" for h in header)]
+    if window:
+        lines += [
+            f"Each seed's score at a step is the mean of its evaluations in (step - {fmt_steps(window)}, step] "
+            "(`--compare-window`), not its one evaluation at that step.",
+            "",
+        ]
     lines += [
         "For each task and budget: each label's mean ± S.D. across seeds and its IQM (interquartile mean) with a "
         f"{LEVEL:.0%} bootstrap interval; the difference of the means A - B with its {LEVEL:.0%} stratified-"

@@ -105,6 +105,16 @@ class Group:
         i = int(np.searchsorted(self.steps, budget, side="right")) - 1
         return None if i < 0 else (int(self.steps[i]), self.values[:, i])
 
+    def window_at(self, budget: int, window: int) -> tuple[int, np.ndarray] | None:
+        """As ``values_at``, each seed's value the mean of its evaluations in (budget - window, budget]: a score
+        less at the mercy of one evaluation's noise; ``window`` 0 is ``values_at`` itself."""
+        at = self.values_at(budget)
+        if at is None or window == 0:
+            return at
+        step = at[0]
+        inside = (self.steps > step - window) & (self.steps <= step)
+        return step, self.values[:, inside].mean(axis=1)
+
     def at_budget(self, budget: int) -> Stat | None:
         at = self.values_at(budget)
         return None if at is None else Stat.of(at[1], at[0])
