@@ -86,7 +86,6 @@ def test_every_seed_writes_the_run_directory_a_run_alone_writes(population: tupl
     assert [int(r["step"]) for r in read_rows(d / "eval.csv")] == [200, 400, 500]
 
 
-@pytest.mark.slow
 def test_tasks_in_their_own_processes_step_exactly_as_in_the_trainers(
     population: tuple[Path, Path], tmp_path: Path
 ) -> None:
@@ -111,6 +110,7 @@ def test_env_processes_refuses_an_instance_before_writing(tmp_path: Path) -> Non
     assert not any(tmp_path.iterdir())
 
 
+@pytest.mark.slow
 def test_a_kill_between_two_seeds_checkpoints_resumes_both_at_the_older_step(tmp_path: Path) -> None:
     cfg = Config(out=str(tmp_path), **POP)
     train_population(cfg, [0, 1], progress=False)
