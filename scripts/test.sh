@@ -16,5 +16,6 @@ echo "== docs"; NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --site-dir
 # two workers, each file on one of them (module fixtures are built once): the suite is compile-bound
 echo "== fast tests"; .venv/bin/python -m pytest -m "not slow" -q --durations=10 -n 2 --dist loadfile
 if [ "${1:-}" != "--fast" ]; then
-  echo "== slow learning checks"; .venv/bin/python -m pytest -m slow -q --durations=0
+  # two workers here too, a file each: the learning checks on one, the process-level checks on the other
+  echo "== slow learning checks"; .venv/bin/python -m pytest -m slow -q --durations=0 -n 2 --dist loadfile
 fi

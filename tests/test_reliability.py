@@ -101,6 +101,7 @@ def _train_cmd(out: Path, *extra: str) -> list[str]:
     return [sys.executable, "-m", "dpsac.cli", "train", *flags, *extra]
 
 
+@pytest.mark.slow  # three real processes, each its own compile: in CI's slow step, to keep the fast suite fast
 def test_sigkill_then_resume_loses_and_duplicates_no_row(tmp_path: Path) -> None:
     run_dir = tmp_path / "Hopper-v5" / "dpsac" / "seed_0"
     killed = _kill_after_checkpoint(_train_cmd(tmp_path), run_dir, 500, signal.SIGKILL)
@@ -114,6 +115,7 @@ def test_sigkill_then_resume_loses_and_duplicates_no_row(tmp_path: Path) -> None
     assert json.loads((run_dir / "status.json").read_text())["state"] == "done"
 
 
+@pytest.mark.slow  # two real processes: in CI's slow step
 def test_sigterm_checkpoints_and_stops_cleanly(tmp_path: Path) -> None:
     run_dir = tmp_path / "Hopper-v5" / "dpsac" / "seed_0"
     stopped = _kill_after_checkpoint(_train_cmd(tmp_path), run_dir, 250, signal.SIGTERM)
