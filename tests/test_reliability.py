@@ -57,8 +57,14 @@ def test_resume_restores_everything_but_the_episode_exactly(tmp_path: Path) -> N
     assert without(read_rows(d / "eval.csv"), "wall_time") == without(read_rows(twin / "eval.csv"), "wall_time")
 
 
-def _kill_after_checkpoint(cmd: list[str], run_dir: Path, step: int, sig: int) -> subprocess.CompletedProcess[str]:
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=TESTS)
+def _kill_after_checkpoint(
+    cmd: list[str], run_dir: Path, step: int, sig: int, group: bool = False
+) -> subprocess.CompletedProcess[str]:
+    """Run ``cmd``, send ``sig`` once its checkpoint reaches ``step``; ``group``: to its whole process group, as a
+    terminal's Ctrl-C does."""
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=TESTS, start_new_session=group
+    )
     deadline = time.time() + 120
     meta = run_dir / "checkpoint" / "meta.json"
     while time.time() < deadline:
@@ -67,7 +73,10 @@ def _kill_after_checkpoint(cmd: list[str], run_dir: Path, step: int, sig: int) -
         if proc.poll() is not None:
             pytest.fail(f"the run ended before step {step}: {proc.communicate()}")
         time.sleep(0.05)
-    proc.send_signal(sig)
+    if group:
+        os.killpg(proc.pid, sig)
+    else:
+        proc.send_signal(sig)
     out, err = proc.communicate(timeout=120)
     return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
 
@@ -126,6 +135,21 @@ def test_sigterm_checkpoints_and_stops_cleanly(tmp_path: Path) -> None:
     assert json.loads((run_dir / "checkpoint" / "meta.json").read_text())["meta"]["step"] == at
     assert json.loads((run_dir / "status.json").read_text())["state"] == "interrupted"
     done = subprocess.run(_train_cmd(tmp_path, "--resume"), capture_output=True, text=True, timeout=300, cwd=TESTS)
+    assert done.returncode == 0, done.stderr
+    assert steps(run_dir / "eval.csv") == list(range(250, 1501, 250))
+
+
+@pytest.mark.slow  # two real processes, and a task process each
+def test_ctrl_c_to_the_process_group_of_a_run_with_task_processes_checkpoints_and_resumes(tmp_path: Path) -> None:
+    """--env-processes: the Ctrl-C that reaches the task's process too is answered by the trainer alone, which
+    finishes its step, checkpoints and stops as without task processes."""
+    run_dir = tmp_path / "Hopper-v5" / "dpsac" / "seed_0"
+    cmd = _train_cmd(tmp_path, "--env-processes")
+    stopped = _kill_after_checkpoint(cmd, run_dir, 250, signal.SIGINT, group=True)
+    assert stopped.returncode == 130, stopped.stderr
+    assert "Traceback" not in stopped.stderr  # the task's process ignored it: no KeyboardInterrupt there
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "interrupted"
+    done = subprocess.run([*cmd, "--resume"], capture_output=True, text=True, timeout=300, cwd=TESTS)
     assert done.returncode == 0, done.stderr
     assert steps(run_dir / "eval.csv") == list(range(250, 1501, 250))
 

@@ -168,7 +168,14 @@ class _TaskProcess:
 
 
 def _task_worker(conn: Any, source: EnvSource, seed: int) -> None:
-    """The loop of a ``_TaskProcess``: make the task, then reset and step it as asked until told to close."""
+    """The loop of a ``_TaskProcess``: make the task, then reset and step it as asked until told to close.
+
+    Ctrl-C and SIGTERM reach the whole process group; the trainer alone answers them (it finishes its step,
+    checkpoints and closes this process), so they are ignored here. A trainer that dies closes the pipe, which
+    ends this loop.
+    """
+    for s in (signal.SIGINT, signal.SIGTERM, *([signal.SIGUSR2] if hasattr(signal, "SIGUSR2") else [])):
+        signal.signal(s, signal.SIG_IGN)
     try:
         env, _ = make_env(source, seed)
         conn.send(("ok", None))
@@ -182,7 +189,7 @@ def _task_worker(conn: Any, source: EnvSource, seed: int) -> None:
             else:
                 env.close()
                 return
-    except (EOFError, KeyboardInterrupt):  # the trainer is gone or interrupted: it handles the signal
+    except EOFError:  # the trainer is gone
         return
     except Exception as e:
         with contextlib.suppress(OSError):
