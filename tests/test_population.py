@@ -104,9 +104,11 @@ def test_tasks_in_their_own_processes_step_exactly_as_in_the_trainers(
         assert episodes[-1] > 1  # resets happened in the task's process too
 
 
-def test_env_processes_refuses_an_instance_before_writing(tmp_path: Path) -> None:
+def test_env_processes_refuses_what_cannot_reach_a_process_before_writing(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match="env_processes: an instance cannot move to another process"):
         train(Config(out=str(tmp_path), env_processes=True, **POP), env=PointEnv(), progress=False)
+    with pytest.raises(ConfigError, match=r"env_processes: a task.s process cannot receive it .*not a lambda"):
+        train(Config(out=str(tmp_path), env_processes=True, **POP), env=lambda: PointEnv(), progress=False)
     assert not any(tmp_path.iterdir())
 
 

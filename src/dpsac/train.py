@@ -800,11 +800,8 @@ def train_population(
     seeds = list(seeds)
     if not seeds or len(set(seeds)) != len(seeds):
         raise ConfigError(f"seeds={seeds} is invalid: give one or more distinct seeds")
-    if isinstance(env, gym.Env) and cfg.env_processes:
-        raise ConfigError(
-            f"env={env!r} is invalid with env_processes: an instance cannot move to another process; "
-            "pass a Gymnasium id or a factory"
-        )
+    if cfg.env_processes and env is not None:
+        _check_sendable(env)
     if isinstance(env, gym.Env) and len(seeds) > 1:
         raise ConfigError(
             f"env={env!r} is invalid for {len(seeds)} seeds: one instance cannot serve several; pass a factory"
@@ -862,6 +859,24 @@ def train_population(
         with _deferred_signals(trainer):
             trainer.run()
     return run_dirs
+
+
+def _check_sendable(env: gym.Env | EnvFactory) -> None:
+    """With env_processes each task is made in a process of its own, from a source that must get there."""
+    import pickle
+
+    if isinstance(env, gym.Env):
+        raise ConfigError(
+            f"env={env!r} is invalid with env_processes: an instance cannot move to another process; "
+            "pass a Gymnasium id or a factory"
+        )
+    try:
+        pickle.dumps(env)
+    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        raise ConfigError(
+            f"env={env!r} is invalid with env_processes: a task's process cannot receive it ({e}); pass a "
+            "Gymnasium id or a factory defined at a module's top level (not a lambda or a nested function)"
+        ) from None
 
 
 @contextlib.contextmanager
