@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # The parity check, one command: dpsac's SAC and TD3 beside Stable-Baselines3's at the same settings (Table 1),
 # each evaluated by dpsac's protocol, one run per core, task after task; then the report, with compare.md: each
-# dpsac agent against SB3's on each task at each budget (the difference of the means with its bootstrap interval).
+# dpsac agent against SB3's on each task at each budget (the difference of the means with its bootstrap interval);
+# $OUT/report-window/compare.md the same with each seed scored by the mean of its last five evaluations.
 #   bash benchmarks/parity.sh [OUT]        runs under OUT (default: ~/dpsac-parity), results in $OUT/report
 # Rerun the same command to go on after an interruption: finished runs are skipped, dpsac's resume from their
 # checkpoints, SB3's start again (they keep no checkpoint). Settings, by environment variable:
@@ -50,3 +51,7 @@ for task in $TASKS; do
 done
 # shellcheck disable=SC2086
 "$DPSAC" report "$root" --out "$OUT/report" --budgets $BUDGETS --compare sac:sb3-sac td3:sb3-td3 --bootstrap-band
+# the same comparison with each seed scored by its last five evaluations before the budget, not its one at it
+# shellcheck disable=SC2086
+"$DPSAC" report "$root" --out "$OUT/report-window" --budgets $BUDGETS --compare sac:sb3-sac td3:sb3-td3 \
+  --compare-window 25000
