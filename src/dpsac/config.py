@@ -101,7 +101,7 @@ class Config:
     env_processes: bool = _f(
         False,
         "step each seed's training task in a process of its own, so that a population's tasks step in parallel "
-        "(for many seeds with spare cores, as on a GPU machine; the same episodes either way)",
+        "(for many seeds with spare cores, as on a GPU machine; the same episodes for the same actions)",
     )
     matmul_dtype: MatmulDtype = _f(
         "float32",
