@@ -863,7 +863,7 @@ def train_population(
 
 def _check_sendable(env: gym.Env | EnvFactory) -> None:
     """With env_processes each task is made in a process of its own, from a source that must get there."""
-    import pickle
+    from multiprocessing.reduction import ForkingPickler
 
     if isinstance(env, gym.Env):
         raise ConfigError(
@@ -871,8 +871,8 @@ def _check_sendable(env: gym.Env | EnvFactory) -> None:
             "pass a Gymnasium id or a factory"
         )
     try:
-        pickle.dumps(env)
-    except (pickle.PicklingError, AttributeError, TypeError) as e:
+        ForkingPickler.dumps(env)  # as a spawned process is sent its arguments
+    except Exception as e:  # whatever stops it (PicklingError, AttributeError, TypeError...): it cannot be sent
         raise ConfigError(
             f"env={env!r} is invalid with env_processes: a task's process cannot receive it ({e}); pass a "
             "Gymnasium id or a factory defined at a module's top level (not a lambda or a nested function)"
