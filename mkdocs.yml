@@ -41,6 +41,7 @@ not_in_nav: |
   /parity/table.md
   /parity/aggregate.md
   /parity/compare.md
+  /parity/compare-window.md
 
 markdown_extensions:
   - admonition
