@@ -181,6 +181,7 @@ def _worker_theirs(
     import gymnasium as gym
     import numpy as np
     from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
     # the [bench] extra's libraries, by name: the project type-checks without them installed
@@ -216,6 +217,7 @@ def _worker_theirs(
         act_dim = int(np.prod(env.action_space.shape or (1,)))
         noise = NormalActionNoise(np.zeros(act_dim), 0.1 * np.ones(act_dim))  # TD3's paper; SB3 has none by default
         model = algos.TD3("MlpPolicy", env, action_noise=noise, **common)
+    model.set_logger(Logger(folder=None, output_formats=[]))  # else each run leaves an empty folder in the temp dir
     model.learn(total_timesteps=warmup + steps, callback=Clock())
     return {"sps": (steps - skip) / (time.perf_counter() - marks["start"])}
 

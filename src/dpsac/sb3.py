@@ -65,6 +65,7 @@ def sb3_model(cfg: Config, env: Any) -> Any:
     ``env``: the training environment as dpsac makes it (actions rescaled to [-1, 1]).
     """
     import stable_baselines3 as sb3
+    from stable_baselines3.common.logger import Logger
     from stable_baselines3.common.noise import NormalActionNoise
 
     check_sb3(cfg)
@@ -82,8 +83,9 @@ def sb3_model(cfg: Config, env: Any) -> Any:
         "device": "cuda" if cfg.device == "cuda" else "cpu",
         "verbose": 0,
     }
+    model: sb3.SAC | sb3.TD3
     if cfg.algo == "sac":
-        return sb3.SAC(
+        model = sb3.SAC(
             "MlpPolicy",
             env,
             ent_coef=f"auto_{cfg.init_alpha}" if cfg.autotune else cfg.init_alpha,
@@ -91,16 +93,21 @@ def sb3_model(cfg: Config, env: Any) -> Any:
             target_update_interval=cfg.target_update_interval,
             **common,
         )
-    act_dim = int(np.prod(env.action_space.shape))
-    return sb3.TD3(
-        "MlpPolicy",
-        env,
-        action_noise=NormalActionNoise(np.zeros(act_dim), cfg.exploration_noise * np.ones(act_dim)),
-        policy_delay=cfg.policy_delay,
-        target_policy_noise=cfg.policy_noise,
-        target_noise_clip=cfg.noise_clip,
-        **common,
-    )
+    else:
+        act_dim = int(np.prod(env.action_space.shape))
+        model = sb3.TD3(
+            "MlpPolicy",
+            env,
+            action_noise=NormalActionNoise(np.zeros(act_dim), cfg.exploration_noise * np.ones(act_dim)),
+            policy_delay=cfg.policy_delay,
+            target_policy_noise=cfg.policy_noise,
+            target_noise_clip=cfg.noise_clip,
+            **common,
+        )
+    # a logger with no outputs: left to itself, SB3's learn() makes an empty SB3-<time> folder in the system's
+    # temporary directory for every run; the run's results go to its run directory, by dpsac's own writers
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def policy_layers(model: Any) -> list[dict[str, np.ndarray]]:
