@@ -30,7 +30,7 @@ def dpsac_update(env_id: str, iters: int) -> float:
     import jax
 
     from dpsac.agents import make_agent
-    from dpsac.bench import BATCH, HIDDEN, random_batch
+    from dpsac.bench import BATCH, HIDDEN, random_batch, time_update
     from dpsac.config import Config, resolve
     from dpsac.envs import make_env
 
@@ -38,15 +38,7 @@ def dpsac_update(env_id: str, iters: int) -> float:
     agent = make_agent(resolve(Config(algo="sac", env=env_id, hidden=HIDDEN, batch_size=BATCH)), spaces)
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(spaces.obs_dim, spaces.act_dim, BATCH)
-    update = jax.jit(agent.update, donate_argnums=0)
-    for _ in range(30):
-        state, _m = update(state, batch)
-    jax.block_until_ready(state)
-    t = time.perf_counter()
-    for _ in range(iters):
-        state, _m = update(state, batch)
-    jax.block_until_ready(state)
-    return (time.perf_counter() - t) / iters * 1e3
+    return time_update(jax.jit(agent.update, donate_argnums=0), state, batch, iters, warmup=30)[0]
 
 
 def sb3_update(env_id: str, iters: int) -> float:

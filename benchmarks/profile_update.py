@@ -25,7 +25,6 @@ import re
 import subprocess
 import sys
 import tempfile
-import time
 from typing import Any
 
 WORKER = "--worker"
@@ -72,7 +71,7 @@ def worker(algo: str, env_id: str, iters: int, threads: int) -> dict[str, Any]:
     import jax
 
     from dpsac.agents import make_agent
-    from dpsac.bench import BATCH, HIDDEN, _matmul_peak, random_batch
+    from dpsac.bench import BATCH, HIDDEN, _matmul_peak, random_batch, time_update, update_flops
     from dpsac.config import Config, resolve
     from dpsac.envs import make_env
 
@@ -82,17 +81,8 @@ def worker(algo: str, env_id: str, iters: int, threads: int) -> dict[str, Any]:
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(spaces.obs_dim, spaces.act_dim, BATCH)
     compiled = jax.jit(agent.update, donate_argnums=0).lower(state, batch).compile()
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
     bins = classify(compiled.as_text() or "")
-    for _ in range(30):
-        state, _m = compiled(state, batch)
-    jax.block_until_ready(state)
-    t = time.perf_counter()
-    for _ in range(iters):
-        state, _m = compiled(state, batch)
-    jax.block_until_ready(state)
-    wall_ms = (time.perf_counter() - t) / iters * 1e3  # measured outside the profiler, which slows the calls
+    wall_ms, state = time_update(compiled, state, batch, iters, warmup=30)  # outside the profiler, which slows it
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d):
             for _ in range(iters):
@@ -112,7 +102,7 @@ def worker(algo: str, env_id: str, iters: int, threads: int) -> dict[str, Any]:
     layer_gflops = _matmul_peak(HIDDEN[0], 1_000)
     return {
         "wall_ms": wall_ms,
-        "floor_ms": float((cost or {}).get("flops", float("nan"))) / (layer_gflops * 1e9) * 1e3,
+        "floor_ms": update_flops(compiled) / (layer_gflops * 1e9) * 1e3,
         "bins": by_bin,
         "top": {b: sorted(((v, k) for k, v in ms.items() if bins[k] == b), reverse=True)[:4] for b in BINS},
         "thunks": len(ms),

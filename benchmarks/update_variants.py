@@ -16,7 +16,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 WORKER = "--worker"
 
@@ -26,7 +25,7 @@ def worker(algo: str, env_id: str, flat: bool, matmul: str, iters: int) -> dict[
     import optax
 
     from dpsac.agents import make_agent
-    from dpsac.bench import random_batch
+    from dpsac.bench import random_batch, time_update
     from dpsac.config import Config, resolve
     from dpsac.envs import make_env
 
@@ -44,14 +43,8 @@ def worker(algo: str, env_id: str, flat: bool, matmul: str, iters: int) -> dict[
     for _ in range(5):
         state, m = update(state, batch)
         losses.append(float(m["critic_loss"]))
-    for _ in range(20):
-        state, _m = update(state, batch)
-    jax.block_until_ready(state)
-    t = time.perf_counter()
-    for _ in range(iters):
-        state, _m = update(state, batch)
-    jax.block_until_ready(state)
-    return {"ms": (time.perf_counter() - t) / iters * 1e3, "losses": losses}  # type: ignore[dict-item]
+    ms, _ = time_update(update, state, batch, iters)
+    return {"ms": ms, "losses": losses}  # type: ignore[dict-item]
 
 
 def main() -> int:

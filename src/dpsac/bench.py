@@ -243,24 +243,36 @@ def _worker_update(algo: str, env_id: str, iters: int, matmul: str = "float32") 
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(spaces.obs_dim, spaces.act_dim, BATCH)
     compiled = jax.jit(agent.update, donate_argnums=0).lower(state, batch).compile()
-    cost = compiled.cost_analysis()
-    cost = cost[0] if isinstance(cost, list) else cost
-    flops = float((cost or {}).get("flops", float("nan")))
-    for _ in range(20):
-        state, _m = compiled(state, batch)
-    jax.block_until_ready(state)
-    t = time.perf_counter()
-    for _ in range(iters):
-        state, _m = compiled(state, batch)
-    jax.block_until_ready(state)
-    ms = (time.perf_counter() - t) / iters * 1e3
+    ms, _ = time_update(compiled, state, batch, iters)
     # the update's own layers are [256, 256] matmuls: XLA's rate there is the floor these shapes can reach
     return {
         "ms": ms,
-        "flops": flops,
+        "flops": update_flops(compiled),
         "peak_gflops": _matmul_peak(dtype=matmul),
         "layer_gflops": _matmul_peak(HIDDEN[0], 1_000, matmul),
     }
+
+
+def time_update(update: Any, state: Any, batch: dict[str, Any], iters: int, warmup: int = 20) -> tuple[float, Any]:
+    """Milliseconds per call of a jitted ``update(state, batch) -> (state, metrics)`` (its state donated), after
+    ``warmup`` calls left out; and the state it ends with."""
+    import jax
+
+    for _ in range(warmup):
+        state, _m = update(state, batch)
+    jax.block_until_ready(state)
+    t = time.perf_counter()
+    for _ in range(iters):
+        state, _m = update(state, batch)
+    jax.block_until_ready(state)
+    return (time.perf_counter() - t) / iters * 1e3, state
+
+
+def update_flops(compiled: Any) -> float:
+    """XLA's FLOP count of a compiled update (NaN where the backend gives none)."""
+    cost = compiled.cost_analysis()
+    cost = cost[0] if isinstance(cost, list) else cost
+    return float((cost or {}).get("flops", float("nan")))
 
 
 def random_batch(obs_dim: int, act_dim: int, batch_size: int) -> dict[str, Any]:
