@@ -289,12 +289,13 @@ class Trainer:
         if resume:
             self._restore()
         population = [lane.cfg.seed for lane in self.lanes] if len(self.lanes) > 1 else None
+        eval_columns, progress_columns = self._eval_columns(), self._progress_columns()
         for lane in self.lanes:
             lane.record = runs.Recorder(
                 lane.cfg,
                 lane.run_dir,
-                self._eval_columns(),
-                self._progress_columns(),
+                eval_columns,
+                progress_columns,
                 update_start=self.update_start,
                 population=population,
                 purge_step=self.clock.step if resume else None,
