@@ -6,13 +6,14 @@
 #   bash benchmarks/parity.sh [OUT]        runs under OUT (default: ~/dpsac-parity), results in $OUT/report
 # Rerun the same command to go on after an interruption: finished runs are skipped, dpsac's resume from their
 # checkpoints, SB3's start again (they keep no checkpoint). Settings, by environment variable:
-#   TASKS (Hopper-v5 Walker2d-v5), SEEDS (0 1 2 3 4), STEPS (100000), WORKERS (one per core),
+#   TASKS (Hopper-v5 Walker2d-v5), ALGOS (sac td3), SEEDS (0 1 2 3 4), STEPS (100000), WORKERS (one per core),
 #   BUDGETS (50000 100000: the steps the parity table reads), DPSAC (the dpsac command, default: .venv's).
 # Needs the [bench] extra: pip install -e '.[dev,bench]' (torch's CPU build: pip install torch==2.13.0 first).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-$HOME/dpsac-parity}
 TASKS=${TASKS:-Hopper-v5 Walker2d-v5}
+ALGOS=${ALGOS:-sac td3}
 SEEDS=${SEEDS:-0 1 2 3 4}
 STEPS=${STEPS:-100000}
 BUDGETS=${BUDGETS:-50000 100000}
@@ -22,36 +23,39 @@ export DPSAC_CACHE_DIR="${DPSAC_CACHE_DIR:-$OUT/.cache}"
 workers=()
 [ -n "${WORKERS:-}" ] && workers=(--workers "$WORKERS")
 for task in $TASKS; do
-  # shellcheck disable=SC2086  # TASKS and SEEDS are lists
   rc=0
-  "$DPSAC" sweep --algos sac td3 --impls dpsac sb3 --envs "$task" --seeds $SEEDS --out "$OUT" "${workers[@]}" \
+  # shellcheck disable=SC2086  # ALGOS and SEEDS are lists
+  "$DPSAC" sweep --algos $ALGOS --impls dpsac sb3 --envs "$task" --seeds $SEEDS --out "$OUT" "${workers[@]}" \
     --set total_steps="$STEPS" --set checkpoint_every=10000 || rc=$?
   [ "$rc" != 130 ] || exit 130  # interrupted: the same command goes on
   [ "$rc" = 0 ] || echo "parity: some runs of $task failed; see: $DPSAC sweep --status $OUT" >&2
 done
-# the report reads the complete seeds only (all four runs of the seed done), linked into one root, so that an
-# unfinished seed does not cut every curve short
+# the report reads the complete pairs only (a seed of an algorithm whose dpsac and SB3 runs are both done),
+# linked into one root, so that an unfinished seed does not cut every curve short; every seed of OUT counts,
+# not only those of this call's SEEDS (more seeds of one algorithm can be added later by SEEDS=... ALGOS=...)
 root="$OUT/report-root"
 rm -rf "$root"
 mkdir -p "$root"
 ln -s "$OUT/_sweep" "$root/_sweep"
-for task in $TASKS; do
-  for seed in $SEEDS; do
-    labels=(sac sb3-sac td3 sb3-td3)
-    complete=1
-    for label in "${labels[@]}"; do
-      grep -qs '"state": "done"' "$OUT/$task/$label/seed_$seed/status.json" || complete=0
-    done
-    [ "$complete" = 1 ] || { echo "parity: $task seed $seed is not complete yet; left out of the report" >&2; continue; }
-    for label in "${labels[@]}"; do
-      mkdir -p "$root/$task/$label"
-      ln -s "$OUT/$task/$label/seed_$seed" "$root/$task/$label/seed_$seed"
-    done
+done_run() { grep -qs '"state": "done"' "$1/status.json"; }
+compares=()
+for algo in sac td3; do
+  for run in "$OUT"/*/"$algo"/seed_*; do
+    [ -d "$run" ] || continue
+    seed=$(basename "$run")
+    task=$(basename "$(dirname "$(dirname "$run")")")
+    theirs="$OUT/$task/sb3-$algo/$seed"
+    done_run "$run" && done_run "$theirs" \
+      || { echo "parity: $task $algo $seed is not complete yet; left out of the report" >&2; continue; }
+    mkdir -p "$root/$task/$algo" "$root/$task/sb3-$algo"
+    ln -s "$run" "$root/$task/$algo/$seed"
+    ln -s "$theirs" "$root/$task/sb3-$algo/$seed"
+    [[ " ${compares[*]} " == *" $algo:sb3-$algo "* ]] || compares+=("$algo:sb3-$algo")
   done
 done
 # shellcheck disable=SC2086
-"$DPSAC" report "$root" --out "$OUT/report" --budgets $BUDGETS --compare sac:sb3-sac td3:sb3-td3 --bootstrap-band
+"$DPSAC" report "$root" --out "$OUT/report" --budgets $BUDGETS --compare "${compares[@]}" --bootstrap-band
 # the same comparison with each seed scored by its last five evaluations before the budget, not its one at it
 # shellcheck disable=SC2086
-"$DPSAC" report "$root" --out "$OUT/report-window" --budgets $BUDGETS --compare sac:sb3-sac td3:sb3-td3 \
+"$DPSAC" report "$root" --out "$OUT/report-window" --budgets $BUDGETS --compare "${compares[@]}" \
   --compare-window 25000
