@@ -82,7 +82,8 @@ def worker(algo: str, env_id: str, iters: int, threads: int) -> dict[str, Any]:
     batch = random_batch(spaces.obs_dim, spaces.act_dim, BATCH)
     compiled = jax.jit(agent.update, donate_argnums=0).lower(state, batch).compile()
     bins = classify(compiled.as_text() or "")
-    wall_ms, state = time_update(compiled, state, batch, iters, warmup=30)  # outside the profiler, which slows it
+    # outside the profiler, which slows it
+    wall_ms, state = time_update(compiled, state, batch, iters, warmup=30, rounds=5)
     with tempfile.TemporaryDirectory() as d:
         with jax.profiler.trace(d):
             for _ in range(iters):

@@ -243,7 +243,7 @@ def _worker_update(algo: str, env_id: str, iters: int, matmul: str = "float32") 
     state = agent.init(jax.random.PRNGKey(0))
     batch = random_batch(spaces.obs_dim, spaces.act_dim, BATCH)
     compiled = jax.jit(agent.update, donate_argnums=0).lower(state, batch).compile()
-    ms, _ = time_update(compiled, state, batch, iters)
+    ms, _ = time_update(compiled, state, batch, iters, rounds=5)
     # the update's own layers are [256, 256] matmuls: XLA's rate there is the floor these shapes can reach
     return {
         "ms": ms,
@@ -253,19 +253,26 @@ def _worker_update(algo: str, env_id: str, iters: int, matmul: str = "float32") 
     }
 
 
-def time_update(update: Any, state: Any, batch: dict[str, Any], iters: int, warmup: int = 20) -> tuple[float, Any]:
+def time_update(
+    update: Any, state: Any, batch: dict[str, Any], iters: int, warmup: int = 20, rounds: int = 1
+) -> tuple[float, Any]:
     """Milliseconds per call of a jitted ``update(state, batch) -> (state, metrics)`` (its state donated), after
-    ``warmup`` calls left out; and the state it ends with."""
+    ``warmup`` calls left out: the fastest of ``rounds`` rounds of ``iters // rounds`` calls (on a shared host
+    the best round is the figure that repeats); and the state it ends with."""
     import jax
 
     for _ in range(warmup):
         state, _m = update(state, batch)
     jax.block_until_ready(state)
-    t = time.perf_counter()
-    for _ in range(iters):
-        state, _m = update(state, batch)
-    jax.block_until_ready(state)
-    return (time.perf_counter() - t) / iters * 1e3, state
+    per_round = max(iters // rounds, 1)
+    best = float("inf")
+    for _ in range(rounds):
+        t = time.perf_counter()
+        for _ in range(per_round):
+            state, _m = update(state, batch)
+        jax.block_until_ready(state)
+        best = min(best, (time.perf_counter() - t) / per_round * 1e3)
+    return best, state
 
 
 def update_flops(compiled: Any) -> float:
@@ -290,20 +297,29 @@ def random_batch(obs_dim: int, act_dim: int, batch_size: int) -> dict[str, Any]:
     }
 
 
-def _matmul_peak(n: int = 1024, reps: int = 30, dtype: str = "float32") -> float:
-    """GFLOP/s of a jitted [n, n] @ [n, n] matmul at these thread settings (1024: the practical peak); bfloat16:
-    bfloat16 inputs accumulated in float32, as ``--matmul-dtype bfloat16`` multiplies."""
+def _matmul_peak(n: int = 1024, reps: int = 30, dtype: str = "float32", rounds: int = 5) -> float:
+    """GFLOP/s of [n, n] @ [n, n] matmuls at these thread settings (1024: the practical peak; 256: the rate the
+    update's layers can reach), the fastest of ``rounds`` calls of one program that chains ``reps`` of them, as
+    an update chains its layers: no dispatch between them, which a loop of separate calls would count (a tenth
+    of a 256x256 matmul's time). bfloat16: bfloat16 inputs accumulated in float32, as ``--matmul-dtype
+    bfloat16`` multiplies (the cast of each input is in the time, as it is in the update)."""
     import jax
     import jax.numpy as jnp
 
-    a = jnp.ones((n, n), jnp.bfloat16 if dtype == "bfloat16" else jnp.float32)
-    f = jax.jit(lambda x: jnp.dot(x, x, preferred_element_type=jnp.float32))
-    jax.block_until_ready(f(a))
-    t = time.perf_counter()
-    for _ in range(reps):
-        out = f(a)
-    jax.block_until_ready(out)
-    return 2 * n**3 * reps / (time.perf_counter() - t) / 1e9
+    dt = jnp.bfloat16 if dtype == "bfloat16" else jnp.float32
+
+    def chain(x: Any, w: Any) -> Any:  # x @ I, reps times: each product depends on the last, so none is skipped
+        return jax.lax.fori_loop(0, reps, lambda _, y: jnp.dot(y.astype(dt), w, preferred_element_type=jnp.float32), x)
+
+    f = jax.jit(chain)
+    x, w = jnp.ones((n, n), jnp.float32), jnp.eye(n, dtype=dt)
+    jax.block_until_ready(f(x, w))
+    best = float("inf")
+    for _ in range(rounds):
+        t = time.perf_counter()
+        jax.block_until_ready(f(x, w))
+        best = min(best, time.perf_counter() - t)
+    return 2 * n**3 * reps / best / 1e9
 
 
 def _run_worker(
@@ -360,8 +376,9 @@ def run(ns: argparse.Namespace) -> int:
         )
     if only in (None, "update"):
         print(
-            "\nupdate only (ms per update; floor = XLA's FLOP count / the measured peak of a 1024x1024 matmul; "
-            f"'at layer rate': the same FLOPs at the measured rate of one {HIDDEN[0]}x{HIDDEN[0]} layer's matmul)"
+            "\nupdate only (ms per update, the best of 5 rounds; floor = XLA's FLOP count / the measured peak of a "
+            f"1024x1024 matmul; 'at layer rate': the same FLOPs at the measured rate of {HIDDEN[0]}x{HIDDEN[0]} "
+            "matmuls chained in one program)"
         )
         for name in (n for n in OURS if n in ns.libs):
             algo, matmul, where = _split(name)
@@ -372,10 +389,11 @@ def run(ns: argparse.Namespace) -> int:
                 print(f"  {name:10s} {r}")
                 continue
             floor = r["flops"] / (r["peak_gflops"] * 1e9) * 1e3
+            layer_ms = r["flops"] / (r["layer_gflops"] * 1e9) * 1e3
             print(
                 f"  {name:10s} {r['ms']:7.2f} ms   {r['flops'] / 1e9:.3f} GFLOP   peak {r['peak_gflops']:.0f} GFLOP/s"
                 f"   floor {floor:.2f} ms   {r['ms'] / floor:.2f}x the floor"
-                f"   at layer rate ({r['layer_gflops']:.0f} GFLOP/s) {r['flops'] / r['layer_gflops'] / 1e6:.2f} ms"
+                f"   at layer rate ({r['layer_gflops']:.0f} GFLOP/s) {layer_ms:.2f} ms, {r['ms'] / layer_ms:.2f}x"
             )
     if only in (None, "e2e"):
         _end_to_end(ns)

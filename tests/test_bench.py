@@ -1,0 +1,50 @@
+"""The measuring helpers of ``dpsac bench`` and the update benchmarks: what they time and count."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import pytest
+
+from dpsac.bench import _matmul_peak, random_batch, time_update, update_flops
+
+
+def test_time_update_runs_warmup_then_rounds_and_keeps_the_state() -> None:
+    calls: list[int] = []
+
+    def update(state: Any, batch: Any) -> tuple[Any, dict[str, Any]]:
+        calls.append(state)
+        return state + 1, {}
+
+    ms, state = time_update(update, 0, {}, iters=12, warmup=3, rounds=4)
+    # 3 left out, then 4 rounds of 3: every call threads the state on
+    assert calls == list(range(15)) and state == 15
+    assert ms > 0 and math.isfinite(ms)
+
+
+def test_the_layer_rate_is_a_chain_of_real_matmuls() -> None:
+    # a chain of 200 64x64 products in one program, in both input types: a rate no CPU of a few cores exceeds
+    # (a chain XLA had folded away would report one far above it)
+    for dtype in ("float32", "bfloat16"):
+        gflops = _matmul_peak(64, reps=200, dtype=dtype, rounds=2)
+        assert 0 < gflops < 5e3, (dtype, gflops)
+
+
+def test_update_flops_counts_a_matmul() -> None:
+    f = jax.jit(lambda a, b: a @ b).lower(jnp.ones((32, 48)), jnp.ones((48, 16))).compile()
+    assert update_flops(f) == pytest.approx(2 * 32 * 48 * 16, rel=0.01)
+
+
+def test_random_batch_has_the_shapes_of_a_minibatch() -> None:
+    b = random_batch(5, 2, 7)
+    assert {k: v.shape for k, v in b.items()} == {
+        "obs": (7, 5),
+        "act": (7, 2),
+        "rew": (7,),
+        "next_obs": (7, 5),
+        "terminated": (7,),
+    }
+    assert float(jnp.abs(b["act"]).max()) <= 1.0 and float(b["terminated"].sum()) == 0.0
