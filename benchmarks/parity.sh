@@ -4,8 +4,8 @@
 # dpsac agent against SB3's on each task at each budget (the difference of the means with its bootstrap interval);
 # $OUT/report-window/compare.md the same with each seed scored by the mean of its last five evaluations.
 #   bash benchmarks/parity.sh [OUT]        runs under OUT (default: ~/dpsac-parity), results in $OUT/report
-# Rerun the same command to go on after an interruption: finished runs are skipped, dpsac's resume from their
-# checkpoints, SB3's start again (they keep no checkpoint). Settings, by environment variable:
+# Rerun the same command to go on after an interruption: finished runs are skipped, the others (dpsac's and SB3's)
+# resume from their checkpoints. Settings, by environment variable:
 #   TASKS (Hopper-v5 Walker2d-v5), ALGOS (sac td3), SEEDS (0 1 2 3 4), STEPS (100000), WORKERS (one per core),
 #   BUDGETS (50000 100000: the steps the parity table reads), DPSAC (the dpsac command, default: .venv's).
 # Needs the [bench] extra: pip install -e '.[dev,bench]' (torch's CPU build: pip install torch==2.13.0 first).

@@ -35,7 +35,7 @@ from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from dpsac import Config, load_policy, runs, train
 from dpsac.agents import make_agent
-from dpsac.config import ConfigError, resolve
+from dpsac.config import resolve
 from dpsac.envs import make_env
 from dpsac.sb3 import policy_layers, sb3_model
 from dpsac.train import episode_seed
@@ -627,5 +627,8 @@ def test_an_sb3_run_is_a_dpsac_run_directory_that_a_sweep_skips_when_done(tmp_pa
     assert (found.label, found.algo, found.finished, list(found.steps)) == ("sb3-td3", "td3", True, [150, 300])
 
     assert sweep.run(p, workers=1, report=lambda _: None).count("skipped") == 1
-    with pytest.raises(ConfigError, match="keeps no checkpoint"):
-        train(p.configs[0], resume=True, progress=False)
+    # it checkpointed at its end, as a dpsac run does: resuming the finished run trains nothing more
+    assert runs.checkpoint_steps(run_dir)[0] == 300
+    train(p.configs[0], resume=True, progress=False)
+    assert runs.read_csv(run_dir / "eval.csv") == rows
+    assert runs.read_json(run_dir / "status.json")["state"] == "done"

@@ -7,17 +7,21 @@ draws them beside ours and ``dpsac eval`` runs their policies.
 ``sb3_model`` is the one place where dpsac's settings are mapped to SB3's; what cannot be mapped is
 refused there (``check_sb3``), before anything is written. Needs the ``[bench]`` extra.
 
-SB3 keeps its replay buffer and optimisers in memory only, so an unfinished SB3 run starts again from
-step 0 (a sweep does this by itself: it has no checkpoint to resume).
+An SB3 run checkpoints as a dpsac run does (``checkpoint_every``, and at SIGTERM, SIGUSR2 or a first Ctrl-C), in
+the same two-generation, checksummed format: every state dict SB3 saves itself (networks, targets, optimisers)
+and its temperature, the filled part of its replay buffer, its counters and its random generators (torch's,
+numpy's, Python's, the action space's). ``--resume`` continues it from there, in a new episode (as a dpsac
+run: the simulator's state is not saved).
 """
 
 from __future__ import annotations
 
 import importlib.util
 import logging
+import random
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -128,24 +132,142 @@ def policy_layers(model: Any) -> list[dict[str, np.ndarray]]:
     return [layer(h) for h in linears(model.actor.mu)]  # TD3: tanh(mu(s))
 
 
-def train_sb3(cfg: Config, run_dir: Path) -> None:
+BUFFER_FIELDS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def _state_names(model: Any) -> tuple[list[str], list[str]]:
+    """What SB3 itself saves of ``model``: its state dicts (policy, optimisers) and its bare tensors (SAC's
+    log-temperature), by attribute path."""
+    names: tuple[list[str], list[str]] = model._get_torch_save_params()
+    return names
+
+
+def checkpoint_arrays(model: Any) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Everything a resumed SB3 run needs, as named arrays and JSON metadata (``runs.save_checkpoint``'s input)."""
+    import torch
+    from stable_baselines3.common.save_util import recursive_getattr
+
+    arrays: dict[str, np.ndarray] = {}
+    dicts, tensors = _state_names(model)
+    for name in dicts:
+        obj = recursive_getattr(model, name)
+        if isinstance(obj, torch.optim.Optimizer):  # its hyperparameters come from the configuration again
+            for pid, slots in obj.state_dict()["state"].items():
+                for k, v in slots.items():
+                    arrays[f"{name}|state|{pid}|{k}"] = torch.as_tensor(v).detach().cpu().numpy()
+        else:
+            arrays.update({f"{name}|{k}": v.detach().cpu().numpy() for k, v in obj.state_dict().items()})
+    for name in tensors:
+        arrays[f"var|{name}"] = recursive_getattr(model, name).detach().cpu().numpy()
+    rb = model.replay_buffer
+    filled = rb.buffer_size if rb.full else rb.pos
+    arrays.update({f"buffer|{f}": getattr(rb, f)[:filled] for f in BUFFER_FIELDS})
+    arrays["rng|torch"] = torch.get_rng_state().numpy()
+    kind, keys, pos, has_gauss, cached = cast(tuple[str, np.ndarray, int, int, float], np.random.get_state())
+    arrays["rng|numpy"] = keys  # SB3 samples its minibatches from numpy's global generator
+    meta = {
+        "impl": "sb3",
+        "buffer": {"pos": int(rb.pos), "full": bool(rb.full)},
+        "n_updates": int(model._n_updates),
+        "episode_num": int(model._episode_num),
+        "numpy_rng": [kind, int(pos), int(has_gauss), float(cached)],
+        "python_rng": random.getstate(),
+        "action_space_rng": model.action_space.np_random.bit_generator.state,
+    }
+    return arrays, meta
+
+
+def restore(model: Any, arrays: dict[str, np.ndarray], meta: dict[str, Any], step: int) -> None:
+    """Put ``checkpoint_arrays``' contents back into a model built from the same configuration."""
+    import torch
+    from stable_baselines3.common.save_util import recursive_getattr
+
+    def tensor(name: str, like: Any) -> Any:
+        if name not in arrays:
+            raise ValueError(f"checkpoint lacks {name!r}")
+        a = torch.as_tensor(arrays[name])
+        if tuple(a.shape) != tuple(like.shape):
+            raise ValueError(f"checkpoint {name!r} has shape {list(a.shape)}, expected {list(like.shape)}")
+        return a.to(like.device, like.dtype)
+
+    dicts, tensors = _state_names(model)
+    for name in dicts:
+        obj = recursive_getattr(model, name)
+        if isinstance(obj, torch.optim.Optimizer):
+            sd = obj.state_dict()
+            prefix = f"{name}|state|"
+            state: dict[int, dict[str, Any]] = {}
+            for key in (k for k in arrays if k.startswith(prefix)):
+                pid, slot = key[len(prefix) :].split("|")
+                state.setdefault(int(pid), {})[slot] = torch.as_tensor(arrays[key])
+            sd["state"] = state
+            obj.load_state_dict(sd)
+        else:
+            own = obj.state_dict()
+            obj.load_state_dict({k: tensor(f"{name}|{k}", v) for k, v in own.items()})
+    with torch.no_grad():
+        for name in tensors:  # in place: the temperature's optimiser holds this very tensor
+            var = recursive_getattr(model, name)
+            var.copy_(tensor(f"var|{name}", var))
+    rb = model.replay_buffer
+    for f in BUFFER_FIELDS:
+        part = arrays[f"buffer|{f}"]
+        getattr(rb, f)[: len(part)] = part
+    rb.pos, rb.full = int(meta["buffer"]["pos"]), bool(meta["buffer"]["full"])
+    model.num_timesteps, model._n_updates = step, int(meta["n_updates"])
+    model._episode_num = int(meta["episode_num"])
+    torch.set_rng_state(torch.as_tensor(arrays["rng|torch"]))
+    kind, pos, has_gauss, cached = meta["numpy_rng"]
+    np.random.set_state((kind, arrays["rng|numpy"], pos, has_gauss, cached))
+    version, internal, gauss = meta["python_rng"]
+    random.setstate((version, tuple(internal), gauss))
+    model.action_space.np_random.bit_generator.state = meta["action_space_rng"]
+
+
+class _Stop:
+    """The signal that asked the run to stop (``train._deferred_signals`` sets it), or None."""
+
+    signal: int | None = None
+
+
+def train_sb3(cfg: Config, run_dir: Path, resume: bool = False) -> None:
     """Train SB3's agent for ``cfg`` into ``run_dir`` (its config.json already written): eval.csv by dpsac's
-    protocol at every ``eval_every`` steps and at the end, status.json as a dpsac run keeps it."""
+    protocol at every ``eval_every`` steps and at the end, status.json and the checkpoint as a dpsac run keeps
+    them. ``resume``: continue from the run's checkpoint (none: start again)."""
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
+
+    from dpsac.train import Interrupted, _deferred_signals
 
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
     env, spaces = make_env(cfg.env, cfg.seed)
     eval_env, _ = make_env(cfg.env)
     model = sb3_model(cfg, env)
+    start, train_time, last_eval = 0, 0.0, None
+    if resume and runs.find_checkpoint(run_dir) is None:
+        log.warning("%s has no checkpoint to continue: starting it again from step 0", run_dir)
+    elif resume:
+        arrays, meta = runs.load_checkpoint(run_dir)
+        start, train_time, last_eval = int(meta["step"]), float(meta["train_time"]), meta["last_eval"]
+        try:
+            restore(model, arrays, meta, start)
+        except (KeyError, ValueError, TypeError, RuntimeError) as e:
+            raise ConfigError(f"the checkpoint in {str(run_dir)!r} does not fit this configuration: {e}") from e
+        # the interrupted episode cannot be restored: the next one starts from a seed of its own
+        model.env.seed(int(np.random.SeedSequence([cfg.seed, start]).generate_state(1)[0]))
+        log.info("resumed %s at step %d (sb3)", run_dir, start)
+    runs.truncate_logs(run_dir, start)
     eval_log = runs.CSVLog(run_dir / "eval.csv", EVAL_COLUMNS)
     t_start = time.perf_counter()
     spent_evaluating = 0.0
-    last_eval: float | None = None
+    stop = _Stop()
+
+    def trained_for() -> float:
+        return train_time + time.perf_counter() - t_start - spent_evaluating
 
     def write_status(state: str, step: int, error: str | None = None) -> None:
-        train_time = time.perf_counter() - t_start - spent_evaluating
+        t = trained_for()
         runs.atomic_write_json(
             run_dir / "status.json",
             {
@@ -153,19 +275,37 @@ def train_sb3(cfg: Config, run_dir: Path) -> None:
                 "step": step,
                 "total_steps": cfg.total_steps,
                 "last_eval": last_eval,
-                "train_time_s": round(train_time, 3),
-                "sps": round(step / train_time, 2) if train_time > 0 else None,
+                "train_time_s": round(t, 3),
+                "sps": round(step / t, 2) if t > 0 else None,
                 "impl": "sb3",
                 "error": error,
                 "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             },
         )
 
+    def checkpoint(step: int) -> None:
+        arrays, meta = checkpoint_arrays(model)
+        runs.save_checkpoint(
+            run_dir, arrays, {"step": step, "train_time": trained_for(), "last_eval": last_eval, **meta}
+        )
+
     class Evaluate(BaseCallback):
-        """After each environment step (before SB3's update of that step): evaluate on dpsac's schedule."""
+        """dpsac's schedule around SB3's loop: at each step (before SB3's update of that step), the evaluation;
+        between steps (after the update, the step's transition stored), the checkpoint, and the stop."""
+
+        halted_at: int | None = None
+
+        def _on_rollout_start(self) -> None:
+            step = int(self.num_timesteps)
+            if step != start and (step % cfg.checkpoint_every == 0 or stop.signal is not None):
+                checkpoint(step)
+            if stop.signal is not None:
+                self.halted_at = step
 
         def _on_step(self) -> bool:
             nonlocal spent_evaluating, last_eval
+            if self.halted_at is not None:
+                return False  # this step is not stored: the checkpoint holds the one before it
             step = int(self.num_timesteps)
             if step % cfg.eval_every != 0 and step != cfg.total_steps:
                 return True
@@ -177,21 +317,34 @@ def train_sb3(cfg: Config, run_dir: Path) -> None:
             returns, lengths = run_episodes(act, eval_env, cfg.eval_episodes, eval_seed(cfg.seed))
             spent_evaluating += time.perf_counter() - t
             last_eval = float(np.mean(returns))
-            eval_log.append(eval_row(step, returns, lengths, time.perf_counter() - t_start - spent_evaluating))
+            eval_log.append(eval_row(step, returns, lengths, trained_for()))
             log.info("step %d: eval return %.1f +- %.1f (sb3)", step, last_eval, float(np.std(returns)))
             write_status("running", step)
             return True
 
-    write_status("running", 0)
+    write_status("running", start)
+    callback = Evaluate()
     try:
-        model.learn(total_timesteps=cfg.total_steps, callback=Evaluate(), progress_bar=False)
+        with _deferred_signals(stop):
+            model.learn(
+                total_timesteps=cfg.total_steps - start,
+                callback=callback,
+                reset_num_timesteps=start == 0,
+                progress_bar=False,
+            )
+        if callback.halted_at is not None:
+            assert stop.signal is not None
+            raise Interrupted(stop.signal, callback.halted_at)
     except BaseException as e:
-        write_status("interrupted" if isinstance(e, KeyboardInterrupt) else "failed", int(model.num_timesteps), str(e))
+        step = callback.halted_at if callback.halted_at is not None else int(model.num_timesteps)
+        write_status("interrupted" if isinstance(e, (KeyboardInterrupt, Interrupted)) else "failed", step, str(e))
         raise
     finally:
         eval_log.close()
         env.close()
         eval_env.close()
-    # the final policy as a dpsac run's: load_policy, dpsac eval and dpsac export read it
+    # as a dpsac run ends: a checkpoint (a later --resume with more total_steps goes on from it), and the final
+    # policy, which load_policy, dpsac eval and dpsac export read
+    checkpoint(int(model.num_timesteps))
     save_agent_policy(run_dir, cfg, spaces, policy_layers(model), int(model.num_timesteps))
     write_status("done", int(model.num_timesteps))

@@ -12,7 +12,7 @@ import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, SupportsFloat, cast
+from typing import TYPE_CHECKING, Any, Protocol, SupportsFloat, cast
 
 import gymnasium as gym
 import numpy as np
@@ -812,11 +812,6 @@ def train_population(
     resuming = [
         runs.prepare_run_dir(d, c, resume=resume, overwrite=overwrite) for c, d in zip(cfgs, run_dirs, strict=True)
     ]
-    if cfgs[0].impl == "sb3" and any(resuming):
-        raise ConfigError(
-            f"cannot resume {str(run_dirs[resuming.index(True)])!r}: an impl=sb3 run keeps no checkpoint; "
-            "start it again with --overwrite"
-        )
     if len(set(resuming)) > 1:
         fresh = [c.seed for c, r in zip(cfgs, resuming, strict=True) if not r]
         raise ConfigError(
@@ -852,8 +847,8 @@ def train_population(
     if cfgs[0].impl == "sb3":
         from dpsac.sb3 import train_sb3
 
-        for c, run_dir in zip(cfgs, run_dirs, strict=True):  # SB3 trains one seed at a time
-            train_sb3(c, run_dir)
+        for c, run_dir, resumed in zip(cfgs, run_dirs, resuming, strict=True):  # SB3 trains one seed at a time
+            train_sb3(c, run_dir, resume=resumed)
         return run_dirs
     with jax.default_device(dev):
         trainer = Trainer(cfgs, run_dirs, resume=resuming[0], progress=progress, env=env, callbacks=callbacks)
@@ -880,8 +875,12 @@ def _check_sendable(env: gym.Env | EnvFactory) -> None:
         ) from None
 
 
+class _Stoppable(Protocol):
+    signal: int | None  # the signal that asked the run to stop after its current step
+
+
 @contextlib.contextmanager
-def _deferred_signals(trainer: Trainer) -> Iterator[None]:
+def _deferred_signals(trainer: _Stoppable) -> Iterator[None]:
     """SIGTERM (a pre-empted node), SIGUSR2 (what a Slurm job is sent before its time limit or pre-emption, with
     ``--signal``) and a first Ctrl-C ask the run to checkpoint and stop after its current step.
 

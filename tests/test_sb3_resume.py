@@ -1,0 +1,108 @@
+"""Stable-Baselines3's runs checkpoint and resume as dpsac's do (``dpsac.sb3``): everything SB3 holds comes back,
+two resumes of one checkpoint agree, and a real process stopped by SIGTERM goes on where it stopped."""
+
+from __future__ import annotations
+
+import json
+import random
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch as th
+
+from dpsac import Config, runs, train
+from dpsac.config import resolve
+from dpsac.envs import make_env
+from dpsac.sb3 import BUFFER_FIELDS, checkpoint_arrays, restore, sb3_model
+from test_reliability import _kill_after_checkpoint, steps
+
+from helpers import read_rows, without
+
+TESTS = Path(__file__).parent
+TINY: dict[str, Any] = dict(
+    impl="sb3", env="Hopper-v5", total_steps=400, exploration_steps=100, batch_size=32, hidden=(16, 16),
+    eval_every=100, eval_episodes=1, checkpoint_every=100,
+)  # fmt: skip
+
+
+def _state(model: Any) -> dict[str, np.ndarray]:
+    """Every tensor of the model's state dicts and optimisers, and its buffer's filled part, by name."""
+    arrays, _ = checkpoint_arrays(model)
+    return {k: v for k, v in arrays.items() if not k.startswith("rng|")}
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_a_checkpoint_restores_everything_sb3_holds(algo: str, tmp_path: Path) -> None:
+    cfg = resolve(Config(algo=algo, out=str(tmp_path), **TINY))  # type: ignore[arg-type]
+    env, _ = make_env(cfg.env, cfg.seed)
+    trained = sb3_model(cfg, env)
+    trained.learn(total_timesteps=250)
+    arrays, meta = checkpoint_arrays(trained)
+    after = (np.random.random(4), th.rand(4), random.random(), trained.action_space.sample())
+    want = _state(trained)
+    # what a resume must bring back, all of it: networks, targets, optimisers, temperature, buffer
+    assert any(k.startswith("policy|critic_target") for k in want) and any("optimizer|state" in k for k in want)
+    assert ("var|log_ent_coef" in want) == (algo == "sac")
+    assert want["buffer|observations"].shape[0] == 250
+
+    fresh = sb3_model(cfg, make_env(cfg.env, cfg.seed)[0])
+    first_layer = next(k for k in want if k.startswith("policy|actor.") and k.endswith("0.weight"))
+    assert not np.array_equal(_state(fresh)[first_layer], want[first_layer])  # 250 steps of training apart
+    restore(fresh, arrays, meta, 250)
+    got = _state(fresh)
+    assert got.keys() == want.keys()
+    for k in want:
+        np.testing.assert_array_equal(got[k], want[k], err_msg=k)
+    assert (fresh.num_timesteps, fresh._n_updates, fresh._episode_num) == (
+        250,
+        trained._n_updates,
+        trained._episode_num,
+    )
+    assert fresh.replay_buffer.pos == 250 and not fresh.replay_buffer.full
+    # the generators go on exactly where the checkpoint left them
+    again = (np.random.random(4), th.rand(4), random.random(), fresh.action_space.sample())
+    for a, b in zip(after, again, strict=True):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert set(BUFFER_FIELDS) == {k.removeprefix("buffer|") for k in want if k.startswith("buffer|")}
+
+
+def test_two_resumes_of_one_sb3_checkpoint_give_the_same_evaluations(tmp_path: Path) -> None:
+    first = train(Config(algo="sac", out=str(tmp_path / "a"), **{**TINY, "total_steps": 200}), progress=False)
+    assert runs.checkpoint_steps(first) == [200, 100]  # every checkpoint_every steps, and at the end
+    twin = tmp_path / "b" / first.relative_to(tmp_path / "a")
+    shutil.copytree(first, twin)
+    for root in ("a", "b"):
+        train(Config(algo="sac", out=str(tmp_path / root), **TINY), resume=True, progress=False)
+    assert steps(first / "eval.csv") == [100, 200, 300, 400]
+    assert without(read_rows(first / "eval.csv"), "wall_time") == without(read_rows(twin / "eval.csv"), "wall_time")
+    status = json.loads((first / "status.json").read_text())
+    assert (status["state"], status["step"], status["impl"]) == ("done", 400, "sb3")
+
+
+def _sb3_cmd(out: Path, *extra: str) -> list[str]:
+    flags = ["--impl", "sb3", "--algo", "sac", "--env", "Hopper-v5", "--total-steps", "1500", "--exploration-steps",
+             "200", "--batch-size", "64", "--hidden", "32", "32", "--eval-every", "250", "--eval-episodes", "1",
+             "--checkpoint-every", "250", "--out", str(out), "--no-progress", "-q"]  # fmt: skip
+    return [sys.executable, "-m", "dpsac.cli", "train", *flags, *extra]
+
+
+@pytest.mark.slow  # two real processes: in CI's slow step
+def test_sigterm_checkpoints_an_sb3_run_and_resume_finishes_it(tmp_path: Path) -> None:
+    run_dir = tmp_path / "Hopper-v5" / "sb3-sac" / "seed_0"
+    stopped = _kill_after_checkpoint(_sb3_cmd(tmp_path), run_dir, 500, signal.SIGTERM)
+    assert stopped.returncode == 128 + signal.SIGTERM, stopped.stderr
+    last = stopped.stderr.strip().splitlines()[-1]
+    assert last.startswith("dpsac: SIGTERM at step ") and last.endswith("--resume"), last
+    at = int(last.split("step ")[1].split(":")[0])
+    assert runs.checkpoint_steps(run_dir)[0] == at
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "interrupted"
+    done = subprocess.run(_sb3_cmd(tmp_path, "--resume"), capture_output=True, text=True, timeout=300, cwd=TESTS)
+    assert done.returncode == 0, done.stderr
+    assert steps(run_dir / "eval.csv") == list(range(250, 1501, 250))  # none lost, none twice
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "done"
