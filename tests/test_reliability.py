@@ -125,18 +125,23 @@ def test_sigkill_then_resume_loses_and_duplicates_no_row(tmp_path: Path) -> None
 
 
 @pytest.mark.slow  # two real processes: in CI's slow step
-def test_sigterm_checkpoints_and_stops_cleanly(tmp_path: Path) -> None:
-    run_dir = tmp_path / "Hopper-v5" / "dpsac" / "seed_0"
-    stopped = _kill_after_checkpoint(_train_cmd(tmp_path), run_dir, 250, signal.SIGTERM)
+@pytest.mark.parametrize("impl", ["dpsac", "sb3"])  # Stable-Baselines3's runs checkpoint and resume as ours do
+def test_sigterm_checkpoints_and_stops_cleanly(tmp_path: Path, impl: str) -> None:
+    label, which = ("dpsac", ()) if impl == "dpsac" else ("sb3-sac", ("--impl", "sb3", "--algo", "sac"))
+    run_dir = tmp_path / "Hopper-v5" / label / "seed_0"
+    stopped = _kill_after_checkpoint(_train_cmd(tmp_path, *which), run_dir, 250, signal.SIGTERM)
     assert stopped.returncode == 128 + signal.SIGTERM, stopped.stderr
     last = stopped.stderr.strip().splitlines()[-1]
     assert last.startswith("dpsac: SIGTERM at step ") and last.endswith("--resume"), last
     at = int(last.split("step ")[1].split(":")[0])
     assert json.loads((run_dir / "checkpoint" / "meta.json").read_text())["meta"]["step"] == at
     assert json.loads((run_dir / "status.json").read_text())["state"] == "interrupted"
-    done = subprocess.run(_train_cmd(tmp_path, "--resume"), capture_output=True, text=True, timeout=300, cwd=TESTS)
+    done = subprocess.run(
+        _train_cmd(tmp_path, *which, "--resume"), capture_output=True, text=True, timeout=300, cwd=TESTS
+    )
     assert done.returncode == 0, done.stderr
-    assert steps(run_dir / "eval.csv") == list(range(250, 1501, 250))
+    assert steps(run_dir / "eval.csv") == list(range(250, 1501, 250))  # none lost, none twice
+    assert json.loads((run_dir / "status.json").read_text())["state"] == "done"
 
 
 @pytest.mark.slow  # two real processes, and a task process each

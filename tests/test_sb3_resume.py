@@ -1,14 +1,11 @@
 """Stable-Baselines3's runs checkpoint and resume as dpsac's do (``dpsac.sb3``): everything SB3 holds comes back,
-two resumes of one checkpoint agree, and a real process stopped by SIGTERM goes on where it stopped."""
+and two resumes of one checkpoint agree. (A real SB3 process stopped by SIGTERM and resumed: test_reliability.)"""
 
 from __future__ import annotations
 
 import json
 import random
 import shutil
-import signal
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
@@ -20,7 +17,7 @@ from dpsac import Config, runs, train
 from dpsac.config import resolve
 from dpsac.envs import make_env
 from dpsac.sb3 import BUFFER_FIELDS, checkpoint_arrays, restore, sb3_model
-from test_reliability import _kill_after_checkpoint, steps
+from test_reliability import steps
 
 from helpers import read_rows, without
 
@@ -83,26 +80,3 @@ def test_two_resumes_of_one_sb3_checkpoint_give_the_same_evaluations(tmp_path: P
     assert without(read_rows(first / "eval.csv"), "wall_time") == without(read_rows(twin / "eval.csv"), "wall_time")
     status = json.loads((first / "status.json").read_text())
     assert (status["state"], status["step"], status["impl"]) == ("done", 400, "sb3")
-
-
-def _sb3_cmd(out: Path, *extra: str) -> list[str]:
-    flags = ["--impl", "sb3", "--algo", "sac", "--env", "Hopper-v5", "--total-steps", "1500", "--exploration-steps",
-             "200", "--batch-size", "64", "--hidden", "32", "32", "--eval-every", "250", "--eval-episodes", "1",
-             "--checkpoint-every", "250", "--out", str(out), "--no-progress", "-q"]  # fmt: skip
-    return [sys.executable, "-m", "dpsac.cli", "train", *flags, *extra]
-
-
-@pytest.mark.slow  # two real processes: in CI's slow step
-def test_sigterm_checkpoints_an_sb3_run_and_resume_finishes_it(tmp_path: Path) -> None:
-    run_dir = tmp_path / "Hopper-v5" / "sb3-sac" / "seed_0"
-    stopped = _kill_after_checkpoint(_sb3_cmd(tmp_path), run_dir, 500, signal.SIGTERM)
-    assert stopped.returncode == 128 + signal.SIGTERM, stopped.stderr
-    last = stopped.stderr.strip().splitlines()[-1]
-    assert last.startswith("dpsac: SIGTERM at step ") and last.endswith("--resume"), last
-    at = int(last.split("step ")[1].split(":")[0])
-    assert runs.checkpoint_steps(run_dir)[0] == at
-    assert json.loads((run_dir / "status.json").read_text())["state"] == "interrupted"
-    done = subprocess.run(_sb3_cmd(tmp_path, "--resume"), capture_output=True, text=True, timeout=300, cwd=TESTS)
-    assert done.returncode == 0, done.stderr
-    assert steps(run_dir / "eval.csv") == list(range(250, 1501, 250))  # none lost, none twice
-    assert json.loads((run_dir / "status.json").read_text())["state"] == "done"
