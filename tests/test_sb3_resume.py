@@ -51,10 +51,12 @@ def test_a_checkpoint_restores_everything_sb3_holds(algo: str, tmp_path: Path) -
     fresh = sb3_model(cfg, make_env(cfg.env, cfg.seed)[0])
     first_layer = next(k for k in want if k.startswith("policy|actor.") and k.endswith("0.weight"))
     assert not np.array_equal(_state(fresh)[first_layer], want[first_layer])  # 250 steps of training apart
-    restore(fresh, arrays, meta, 250)
+    runs.save_checkpoint(tmp_path, arrays, {"step": 250, **meta})  # through the disk, as a resume reads it
+    restore(fresh, *runs.load_checkpoint(tmp_path), 250)
     got = _state(fresh)
     assert got.keys() == want.keys()
     for k in want:
+        assert got[k].shape == want[k].shape and got[k].dtype == want[k].dtype, k
         np.testing.assert_array_equal(got[k], want[k], err_msg=k)
     assert (fresh.num_timesteps, fresh._n_updates, fresh._episode_num) == (
         250,

@@ -199,7 +199,8 @@ def restore(model: Any, arrays: dict[str, np.ndarray], meta: dict[str, Any], ste
             state: dict[int, dict[str, Any]] = {}
             for key in (k for k in arrays if k.startswith(prefix)):
                 pid, slot = key[len(prefix) :].split("|")
-                state.setdefault(int(pid), {})[slot] = torch.as_tensor(arrays[key])
+                value = torch.as_tensor(arrays[key])
+                state.setdefault(int(pid), {})[slot] = value.reshape(()) if slot == "step" else value  # stored [1]
             sd["state"] = state
             obj.load_state_dict(sd)
         else:
