@@ -30,27 +30,26 @@ for task in $TASKS; do
   [ "$rc" != 130 ] || exit 130  # interrupted: the same command goes on
   [ "$rc" = 0 ] || echo "parity: some runs of $task failed; see: $DPSAC sweep --status $OUT" >&2
 done
-# the report reads the complete pairs only (a seed of an algorithm whose dpsac and SB3 runs are both done),
-# linked into one root, so that an unfinished seed does not cut every curve short; every seed of OUT counts,
-# not only those of this call's SEEDS (more seeds of one algorithm can be added later by SEEDS=... ALGOS=...)
+# the report reads the complete pairs only (a seed of an algorithm whose dpsac and SB3 runs are both done) of
+# this call's TASKS, ALGOS and SEEDS, linked into one root, so that an unfinished seed does not cut every curve
+# short (the defaults give the protocol's 5 seeds; SEEDS="0 1 ... 9" ALGOS=sac adds SAC's further seeds)
 root="$OUT/report-root"
 rm -rf "$root"
 mkdir -p "$root"
 ln -s "$OUT/_sweep" "$root/_sweep"
 done_run() { grep -qs '"state": "done"' "$1/status.json"; }
 compares=()
-for algo in sac td3; do
-  for run in "$OUT"/*/"$algo"/seed_*; do
-    [ -d "$run" ] || continue
-    seed=$(basename "$run")
-    task=$(basename "$(dirname "$(dirname "$run")")")
-    theirs="$OUT/$task/sb3-$algo/$seed"
-    done_run "$run" && done_run "$theirs" \
-      || { echo "parity: $task $algo $seed is not complete yet; left out of the report" >&2; continue; }
-    mkdir -p "$root/$task/$algo" "$root/$task/sb3-$algo"
-    ln -s "$run" "$root/$task/$algo/$seed"
-    ln -s "$theirs" "$root/$task/sb3-$algo/$seed"
-    [[ " ${compares[*]} " == *" $algo:sb3-$algo "* ]] || compares+=("$algo:sb3-$algo")
+for task in $TASKS; do
+  for algo in $ALGOS; do
+    for seed in $SEEDS; do
+      ours="$OUT/$task/$algo/seed_$seed" theirs="$OUT/$task/sb3-$algo/seed_$seed"
+      done_run "$ours" && done_run "$theirs" \
+        || { echo "parity: $task $algo seed $seed is not complete yet; left out of the report" >&2; continue; }
+      mkdir -p "$root/$task/$algo" "$root/$task/sb3-$algo"
+      ln -s "$ours" "$root/$task/$algo/seed_$seed"
+      ln -s "$theirs" "$root/$task/sb3-$algo/seed_$seed"
+      [[ " ${compares[*]} " == *" $algo:sb3-$algo "* ]] || compares+=("$algo:sb3-$algo")
+    done
   done
 done
 # shellcheck disable=SC2086
