@@ -106,7 +106,8 @@ class Config:
     matmul_dtype: MatmulDtype = _f(
         "float32",
         "dtype of the networks' matmul inputs: float32, or bfloat16 (accumulated in float32; parameters, optimizer "
-        "and every other operation stay float32) for CPUs with AMX and GPUs with tensor cores",
+        "and every other operation stay float32) for CPUs with AMX and GPUs with tensor cores; at 256x256 on a "
+        "CPU it is not always faster end to end (measure with dpsac bench)",
     )
     threads: int | None = _f(None, "CPU threads for XLA (default: all cores); 1 pins a run to one core, as sweeps do")
     wandb: bool = _f(
