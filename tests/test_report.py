@@ -9,9 +9,11 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from dpsac.cli import main
+from dpsac.report.compare import PERMUTATIONS, iqm_permutation_p
 from dpsac.report.load import load_runs
 from dpsac.report.stats import make_groups
 
@@ -241,6 +243,7 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     assert c["a_stat"]["sd"] == pytest.approx(353.5533906)
     assert c["a_iqm"]["point"] == pytest.approx(300.0) and c["b_iqm"]["point"] == pytest.approx(296.6666667)
     assert c["iqm_ratio"] == pytest.approx(300.0 / 296.6666667)
+    assert c["iqm_permutation_p"] == pytest.approx(iqm_permutation_p(np.array(a_vals), np.array(b_vals), RNG))
     d = c["mean_difference"]
     assert d["point"] == pytest.approx(100.0) and d["low"] < 0 < d["high"]
     assert c["verdict"] == "no difference shown"
@@ -251,6 +254,33 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     text = (out / "compare.md").read_text()
     assert "| Hopper-v5 | 100k | SAC | SB3 SAC | 400 ± 354 (n=5) | 300 ± 155 (n=5) |" in text
     assert "no difference shown" in text and "far ahead" in text
+
+
+RNG = np.random.default_rng(0)
+
+
+def test_the_iqm_permutation_p_value_counts_relabellings_by_hand() -> None:
+    # 2 seeds each (the IQM of two is their mean): of the 6 ways to pick A from {1, 2, 3, 4}, the IQM
+    # differences are -2, -1, 0, 0, 1, 2, so the observed |-2| is reached by 2 of them
+    assert iqm_permutation_p(np.array([1.0, 2.0]), np.array([3.0, 4.0]), RNG) == pytest.approx(2 / 6)
+    assert iqm_permutation_p(np.array([1.0, 3.0]), np.array([2.0, 4.0]), RNG) == pytest.approx(4 / 6)
+    assert iqm_permutation_p(np.array([5.0, 5.0, 5.0]), np.array([5.0, 5.0, 5.0]), RNG) == 1.0
+    # 5 against 5 apart (IQM: the middle three): of the 252 labellings only four reach the observed 12 - 2 = 10,
+    # the observed one, A's lowest swapped with B's highest (which leaves both middles as they were), and
+    # those two mirrored
+    a, b = np.arange(10.0, 15.0), np.arange(5.0)
+    assert iqm_permutation_p(a, b, RNG) == pytest.approx(4 / 252)
+
+
+def test_the_iqm_permutation_p_value_is_drawn_where_relabellings_are_too_many() -> None:
+    # 12 against 12: 2.7 million relabellings, so 20,000 are drawn. The same values in another order: every
+    # relabelling's difference reaches the observed 0. Two groups 100 apart: only the observed labelling (and
+    # its mirror, one in 1.35 million) reaches theirs, so p is the smallest a draw can give
+    rng = np.random.default_rng(1)
+    b = rng.normal(size=12)
+    assert iqm_permutation_p(rng.permutation(b), b, RNG) == 1.0
+    apart = iqm_permutation_p(rng.normal(size=12) + 100.0, b, RNG)
+    assert apart == pytest.approx(1 / PERMUTATIONS)
 
 
 def test_compare_window_scores_each_seed_by_the_mean_of_its_last_evaluations(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ Used for parity (dpsac's sac against sb3-sac) and for any two algorithms (dpsac 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,6 +30,31 @@ def iqm(x: np.ndarray, axis: int = -1) -> np.ndarray:
     n = x.shape[axis]
     cut = n // 4
     return np.take(x, np.arange(cut, n - cut), axis=axis).mean(axis=axis)
+
+
+PERMUTATIONS = 20_000  # the relabellings drawn where there are more than this many in all
+
+
+def iqm_permutation_p(xa: np.ndarray, xb: np.ndarray, rng: np.random.Generator) -> float:
+    """Two-sided permutation p-value of IQM(A) - IQM(B): the share of the ways to relabel the pooled seeds as
+    A and B (group sizes kept) whose |IQM difference| is at least the observed one. If both learned alike,
+    every relabelling is as likely as the observed one. All of them where there are at most ``PERMUTATIONS``
+    (252 for 5 seeds against 5), else that many drawn at random, the observed labelling among them."""
+    pool, n = np.concatenate([xa, xb]), len(xa)
+    observed = abs(float(iqm(xa) - iqm(xb)))
+    if math.comb(len(pool), n) <= PERMUTATIONS:
+        masks = np.zeros((math.comb(len(pool), n), len(pool)), bool)
+        for row, idx in enumerate(itertools.combinations(range(len(pool)), n)):
+            masks[row, list(idx)] = True
+    else:
+        order = np.argsort(rng.random((PERMUTATIONS - 1, len(pool))), axis=1)
+        masks = np.zeros((PERMUTATIONS, len(pool)), bool)
+        np.put_along_axis(masks[1:], order[:, :n], True, axis=1)
+        masks[0, :n] = True  # the observed labelling counts once, so that p is never 0
+    a = np.sort(np.where(masks, pool, np.nan), axis=1)[:, :n]  # each relabelling's A, sorted (NaNs last)
+    b = np.sort(np.where(masks, np.nan, pool), axis=1)[:, : len(pool) - n]
+    diffs = np.abs(iqm(a) - iqm(b))
+    return float(np.mean(diffs >= observed - 1e-9 * max(1.0, observed)))
 
 
 def parse_pairs(items: Sequence[str]) -> list[tuple[str, str]]:
@@ -54,6 +80,7 @@ class Comparison:
     b_iqm: tuple[float, float, float]
     diff: tuple[float, float, float]  # mean(A) - mean(B), CI low, CI high
     iqm_ratio: float  # IQM(A) / IQM(B)
+    iqm_p: float  # two-sided permutation p-value of IQM(A) - IQM(B) (iqm_permutation_p)
     window: int = 0  # each seed's score: the mean of its evaluations in (step - window, step]; 0: the one at step
 
     @property
@@ -83,6 +110,7 @@ class Comparison:
             "b_iqm": ci(self.b_iqm),
             "mean_difference": ci(self.diff),
             "iqm_ratio": self.iqm_ratio,
+            "iqm_permutation_p": self.iqm_p,
             "window": self.window,
             "verdict": self.verdict,
         }
@@ -110,6 +138,7 @@ def compare(
     out: list[Comparison] = []
     notes: list[str] = []
     rng = np.random.default_rng(seed)
+    perm_rng = np.random.default_rng([seed, 1])  # apart, so that adding the p-values moved no interval
     for a, b in pairs:
         envs = sorted({env for env, label in by_key if label in (a, b)})
         if not envs:
@@ -144,6 +173,7 @@ def compare(
                         b_iqm=(ib, *_interval(iqm(rb))),
                         diff=(float(xa.mean() - xb.mean()), *_interval(d)),
                         iqm_ratio=ia / ib if ib != 0 else math.nan,
+                        iqm_p=iqm_permutation_p(xa, xb, perm_rng),
                         window=window,
                     )
                 )
@@ -172,17 +202,19 @@ def compare_markdown(
     lines += [
         "For each task and budget: each label's mean ± S.D. across seeds and its IQM (interquartile mean) with a "
         f"{LEVEL:.0%} bootstrap interval; the difference of the means A - B with its {LEVEL:.0%} stratified-"
-        "bootstrap interval (the seeds of A and of B resampled apart); and IQM(A) / IQM(B). Where the interval of "
-        "the difference contains 0, no difference is shown.",
+        "bootstrap interval (the seeds of A and of B resampled apart); IQM(A) / IQM(B); and p, the two-sided "
+        "permutation p-value of IQM(A) - IQM(B) (the share of the ways to relabel the pooled seeds as A and B "
+        f"whose IQM difference is at least as large: all of them, or {PERMUTATIONS:,} at random where there are "
+        "more). Where the interval of the difference contains 0, no difference is shown.",
         "",
         "| task | step | A | B | A: mean ± S.D. | B: mean ± S.D. | A: IQM [95% CI] | B: IQM [95% CI] "
-        "| A - B [95% CI] | IQM A / B | verdict |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| A - B [95% CI] | IQM A / B | p | verdict |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in comparisons:
         lines.append(
             f"| {c.env} | {fmt_steps(c.step)} | {display(c.a)} | {display(c.b)} | {_ms(c.a_stat)} | {_ms(c.b_stat)} "
-            f"| {_ci(c.a_iqm)} | {_ci(c.b_iqm)} | {_ci(c.diff)} | {c.iqm_ratio:.2f} | {c.verdict} |"
+            f"| {_ci(c.a_iqm)} | {_ci(c.b_iqm)} | {_ci(c.diff)} | {c.iqm_ratio:.2f} | {c.iqm_p:.2f} | {c.verdict} |"
         )
     if notes:
         lines += ["", "Notes:", "", *(f"- {n}" for n in notes)]
