@@ -487,6 +487,7 @@ class _GivenActionNoise:
         pass
 
 
+@pytest.mark.slow  # 150 updates through both libraries, twice: in CI's slow step, to keep the fast suite fast
 @pytest.mark.parametrize("algo", ["sac", "td3"])
 def test_the_loop_runs_in_lockstep_with_sb3s(tmp_path: Path, algo: str) -> None:
     """The whole loop, not one update: our trainer and SB3's learn(), given the same randomness, execute the
