@@ -13,12 +13,11 @@ chance alone), and the share at or below the observed one (a one-sided exact per
 from __future__ import annotations
 
 import argparse
-import itertools
 from pathlib import Path
 
 import numpy as np
 
-from dpsac.report.compare import iqm
+from dpsac.report.compare import iqm, relabelled_iqms
 from dpsac.runs import read_csv
 
 
@@ -31,13 +30,8 @@ def score(run_dir: Path, step: int) -> float | None:
 
 def null_ratios(ours: list[float], theirs: list[float]) -> np.ndarray:
     """IQM(A) / IQM(B) over every split of the pooled runs into groups of the observed sizes."""
-    pool, n = np.array(ours + theirs), len(ours)
-    ratios = []
-    for idx in itertools.combinations(range(len(pool)), n):
-        a = np.zeros(len(pool), bool)
-        a[list(idx)] = True
-        ratios.append(float(iqm(pool[a]) / iqm(pool[~a])))
-    return np.array(ratios)
+    ia, ib = relabelled_iqms(np.array(ours), np.array(theirs), np.random.default_rng(0))
+    return np.asarray(ia / ib)
 
 
 def main() -> None:

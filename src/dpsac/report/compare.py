@@ -35,26 +35,39 @@ def iqm(x: np.ndarray, axis: int = -1) -> np.ndarray:
 PERMUTATIONS = 20_000  # the relabellings drawn where there are more than this many in all
 
 
-def iqm_permutation_p(xa: np.ndarray, xb: np.ndarray, rng: np.random.Generator) -> float:
-    """Two-sided permutation p-value of IQM(A) - IQM(B): the share of the ways to relabel the pooled seeds as
-    A and B (group sizes kept) whose |IQM difference| is at least the observed one. If both learned alike,
-    every relabelling is as likely as the observed one. All of them where there are at most ``PERMUTATIONS``
-    (252 for 5 seeds against 5), else that many drawn at random, the observed labelling among them."""
-    pool, n = np.concatenate([xa, xb]), len(xa)
-    observed = abs(float(iqm(xa) - iqm(xb)))
-    if math.comb(len(pool), n) <= PERMUTATIONS:
-        masks = np.zeros((math.comb(len(pool), n), len(pool)), bool)
-        for row, idx in enumerate(itertools.combinations(range(len(pool)), n)):
+def relabellings(n_pool: int, n_a: int, rng: np.random.Generator) -> np.ndarray:
+    """The ways to relabel ``n_pool`` pooled seeds as ``n_a`` of A and the rest B, as masks [ways, n_pool] (True:
+    A): all of them where there are at most ``PERMUTATIONS`` (252 for 5 seeds against 5), else that many, the
+    first the observed labelling (the first ``n_a`` seeds A) and the rest drawn at random."""
+    ways = math.comb(n_pool, n_a)
+    if ways <= PERMUTATIONS:
+        masks = np.zeros((ways, n_pool), bool)
+        for row, idx in enumerate(itertools.combinations(range(n_pool), n_a)):
             masks[row, list(idx)] = True
-    else:
-        order = np.argsort(rng.random((PERMUTATIONS - 1, len(pool))), axis=1)
-        masks = np.zeros((PERMUTATIONS, len(pool)), bool)
-        np.put_along_axis(masks[1:], order[:, :n], True, axis=1)
-        masks[0, :n] = True  # the observed labelling counts once, so that p is never 0
+        return masks
+    masks = np.zeros((PERMUTATIONS, n_pool), bool)
+    masks[0, :n_a] = True  # the observed labelling counts once, so that a p-value is never 0
+    order = np.argsort(rng.random((PERMUTATIONS - 1, n_pool)), axis=1)
+    np.put_along_axis(masks[1:], order[:, :n_a], True, axis=1)
+    return masks
+
+
+def relabelled_iqms(xa: np.ndarray, xb: np.ndarray, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    """IQM(A) and IQM(B) under every relabelling of the pooled seeds (``relabellings``): two arrays [ways]."""
+    pool, n = np.concatenate([xa, xb]), len(xa)
+    masks = relabellings(len(pool), n, rng)
     a = np.sort(np.where(masks, pool, np.nan), axis=1)[:, :n]  # each relabelling's A, sorted (NaNs last)
     b = np.sort(np.where(masks, np.nan, pool), axis=1)[:, : len(pool) - n]
-    diffs = np.abs(iqm(a) - iqm(b))
-    return float(np.mean(diffs >= observed - 1e-9 * max(1.0, observed)))
+    return iqm(a), iqm(b)
+
+
+def iqm_permutation_p(xa: np.ndarray, xb: np.ndarray, rng: np.random.Generator) -> float:
+    """Two-sided permutation p-value of IQM(A) - IQM(B): the share of the relabellings of the pooled seeds
+    (group sizes kept) whose |IQM difference| is at least the observed one. If both learned alike, every
+    relabelling is as likely as the observed one."""
+    observed = abs(float(iqm(xa) - iqm(xb)))
+    ia, ib = relabelled_iqms(xa, xb, rng)
+    return float(np.mean(np.abs(ia - ib) >= observed - 1e-9 * max(1.0, observed)))
 
 
 def parse_pairs(items: Sequence[str]) -> list[tuple[str, str]]:
