@@ -226,7 +226,7 @@ def restore(model: Any, arrays: dict[str, np.ndarray], meta: dict[str, Any], ste
 
 
 class _Stop:
-    """The signal that asked the run to stop (``train._deferred_signals`` sets it), or None."""
+    """The signal that asked the run to stop (``train.deferred_signals`` sets it), or None."""
 
     signal: int | None = None
 
@@ -238,7 +238,7 @@ def train_sb3(cfg: Config, run_dir: Path, resume: bool = False) -> None:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from dpsac.train import Interrupted, _deferred_signals
+    from dpsac.train import Interrupted, deferred_signals
 
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)
@@ -326,7 +326,7 @@ def train_sb3(cfg: Config, run_dir: Path, resume: bool = False) -> None:
     write_status("running", start)
     callback = Evaluate()
     try:
-        with _deferred_signals(stop):
+        with deferred_signals(stop):
             model.learn(
                 total_timesteps=cfg.total_steps - start,
                 callback=callback,

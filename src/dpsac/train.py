@@ -852,7 +852,7 @@ def train_population(
         return run_dirs
     with jax.default_device(dev):
         trainer = Trainer(cfgs, run_dirs, resume=resuming[0], progress=progress, env=env, callbacks=callbacks)
-        with _deferred_signals(trainer):
+        with deferred_signals(trainer):
             trainer.run()
     return run_dirs
 
@@ -875,12 +875,12 @@ def _check_sendable(env: gym.Env | EnvFactory) -> None:
         ) from None
 
 
-class _Stoppable(Protocol):
+class Stoppable(Protocol):
     signal: int | None  # the signal that asked the run to stop after its current step
 
 
 @contextlib.contextmanager
-def _deferred_signals(trainer: _Stoppable) -> Iterator[None]:
+def deferred_signals(trainer: Stoppable) -> Iterator[None]:
     """SIGTERM (a pre-empted node), SIGUSR2 (what a Slurm job is sent before its time limit or pre-emption, with
     ``--signal``) and a first Ctrl-C ask the run to checkpoint and stop after its current step.
 
