@@ -6,7 +6,9 @@
 # Rerun the same command to go on after an interruption: finished runs are skipped, the others resume from their
 # checkpoints. Settings, by environment variable:
 #   TASKS (Walker2d-v5 Hopper-v5), SEEDS (0 1 2 3 4), STEPS (100000), BIAS_EPISODES (5), WORKERS (one per core),
-#   BUDGETS (50000 100000), DPSAC (the dpsac command, default: .venv's).
+#   BUDGETS (50000 100000), DPSAC (the dpsac command, default: .venv's), RECORDS (a folder, for example
+#   docs/overestimation/runs: the records of every finished run are copied there, by benchmarks/keep_runs.py,
+#   and the report reads its runs from there, so that seeds run in earlier sessions stay in it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-$HOME/dpsac-overestimation}
@@ -31,5 +33,10 @@ for task in $TASKS; do
   [ "$rc" != 130 ] || exit 130
   [ "$rc" = 0 ] || echo "overestimation: some runs of $task failed; see: $DPSAC sweep --status $OUT" >&2
 done
+src="$OUT"
+if [ -n "${RECORDS:-}" ]; then
+  "${PYTHON:-.venv/bin/python}" benchmarks/keep_runs.py "$OUT" "$RECORDS"
+  src="$RECORDS"
+fi
 # shellcheck disable=SC2086  # BUDGETS is a list
-"$DPSAC" report "$OUT" --out "$OUT/report" --budgets $BUDGETS --compare dpsac-min:sac dpsac-max:sac --bootstrap-band
+"$DPSAC" report "$src" --out "$OUT/report" --budgets $BUDGETS --compare dpsac-min:sac dpsac-max:sac --bootstrap-band

@@ -7,7 +7,10 @@
 # Rerun the same command to go on after an interruption: finished runs are skipped, the others (dpsac's and SB3's)
 # resume from their checkpoints. Settings, by environment variable:
 #   TASKS (Hopper-v5 Walker2d-v5), ALGOS (sac td3), SEEDS (0 1 2 3 4), STEPS (100000), WORKERS (one per core),
-#   BUDGETS (50000 100000: the steps the parity table reads), DPSAC (the dpsac command, default: .venv's).
+#   BUDGETS (50000 100000: the steps the parity table reads), DPSAC (the dpsac command, default: .venv's),
+#   RECORDS (a folder, for example docs/parity/runs: the records of every finished run are copied there, by
+#   benchmarks/keep_runs.py, and the report reads its runs from there, so seeds run in earlier sessions, whose
+#   run directories are gone, stay in it).
 # Needs the [bench] extra: pip install -e '.[dev,bench]' (torch's CPU build: pip install torch==2.13.0 first).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -30,19 +33,24 @@ for task in $TASKS; do
   [ "$rc" != 130 ] || exit 130  # interrupted: the same command goes on
   [ "$rc" = 0 ] || echo "parity: some runs of $task failed; see: $DPSAC sweep --status $OUT" >&2
 done
+src="$OUT"
+if [ -n "${RECORDS:-}" ]; then
+  "${PYTHON:-.venv/bin/python}" benchmarks/keep_runs.py "$OUT" "$RECORDS"
+  src="$RECORDS"
+fi
 # the report reads the complete pairs only (a seed of an algorithm whose dpsac and SB3 runs are both done) of
 # this call's TASKS, ALGOS and SEEDS, linked into one root, so that an unfinished seed does not cut every curve
 # short (the defaults give the protocol's 5 seeds; SEEDS="0 1 ... 9" ALGOS=sac adds SAC's further seeds)
 root="$OUT/report-root"
 rm -rf "$root"
 mkdir -p "$root"
-ln -s "$OUT/_sweep" "$root/_sweep"
+ln -s "$(realpath "$src")/_sweep" "$root/_sweep"
 done_run() { grep -qs '"state": "done"' "$1/status.json"; }
 compares=()
 for task in $TASKS; do
   for algo in $ALGOS; do
     for seed in $SEEDS; do
-      ours="$OUT/$task/$algo/seed_$seed" theirs="$OUT/$task/sb3-$algo/seed_$seed"
+      ours="$(realpath "$src")/$task/$algo/seed_$seed" theirs="$(realpath "$src")/$task/sb3-$algo/seed_$seed"
       done_run "$ours" && done_run "$theirs" \
         || { echo "parity: $task $algo seed $seed is not complete yet; left out of the report" >&2; continue; }
       mkdir -p "$root/$task/$algo" "$root/$task/sb3-$algo"

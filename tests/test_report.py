@@ -371,3 +371,25 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
     assert "| Walker2d-v5 | 0.00 ± 50.00 (n=3) | no bias diagnostic | -85.00 ± 7.07 (n=2) |" in table
     text = (out / "bias.md").read_text()
     assert "| Walker2d-v5 | SAC | 100k | 3 | 200.00 ± 50.00 | 200.00 ± 0.00 | 0.00 ± 50.00 [" in text
+
+
+def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path, tmp_path: Path) -> None:
+    """benchmarks/keep_runs.py: the records of finished runs only, no checkpoint, and the events once each."""
+    (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "checkpoint").mkdir()
+    (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "checkpoint" / "buffer.bin").write_bytes(b"x" * 1000)
+    dest = tmp_path / "kept"
+    script = Path(__file__).parents[1] / "benchmarks" / "keep_runs.py"
+    for _ in range(2):  # twice: a second call adds nothing
+        out = subprocess.run([sys.executable, str(script), str(runs_dir), str(dest)], capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        assert "8 finished runs" in out.stdout  # of 9: the running DP-SAC seed of Hopper-v5 is not one
+    kept = {r.name: r for r in load_runs(dest)}
+    source = {r.name: r for r in load_runs(runs_dir) if r.finished}
+    assert kept.keys() == source.keys()
+    for name, run in source.items():
+        assert kept[name].finished
+        assert np.array_equal(kept[name].steps, run.steps) and np.array_equal(kept[name].returns, run.returns)
+    assert not (dest / "Hopper-v5" / "dpsac" / "seed_1").exists()
+    assert not (dest / "Hopper-v5" / "sac" / "seed_0" / "checkpoint").exists()
+    events = (dest / "_sweep" / "events.jsonl").read_text().splitlines()
+    assert events == (runs_dir / "_sweep" / "events.jsonl").read_text().splitlines()

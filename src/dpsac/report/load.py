@@ -137,11 +137,14 @@ def read_run(path: Path, root: Path) -> RunData:
     )
 
 
+# a run's files that the report reads: all a run leaves behind once it is done, its checkpoint aside
+RECORD_FILES = ("eval.csv", "status.json", "config.json", "error.txt")
+
+
 def find_run_dirs(root: Path) -> Iterable[Path]:
     """``<root>/<env>/<label>/seed_<k>/`` directories holding any of a run's files."""
-    files = ("eval.csv", "status.json", "config.json", "error.txt")
     for path in sorted(root.glob("*/*/seed_*")):
-        if path.is_dir() and path.parts[-3] != SWEEP_DIR and any((path / f).exists() for f in files):
+        if path.is_dir() and path.parts[-3] != SWEEP_DIR and any((path / f).exists() for f in RECORD_FILES):
             yield path
 
 
