@@ -393,3 +393,40 @@ def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path,
     assert not (dest / "Hopper-v5" / "sac" / "seed_0" / "checkpoint").exists()
     events = (dest / "_sweep" / "events.jsonl").read_text().splitlines()
     assert events == (runs_dir / "_sweep" / "events.jsonl").read_text().splitlines()
+
+
+@pytest.mark.slow  # three reports: about 10 s
+def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_path: Path) -> None:
+    """benchmarks/parity_pool.py: seeds 0-2 in one report and 3-4 in another, pooled from their summary.json,
+    give the numbers one report of all five gives (the means, S.D., IQMs, ratio and exact permutation p)."""
+    a_vals = [100.0, 200.0, 300.0, 400.0, 1000.0]
+    b_vals = [110.0, 190.0, 310.0, 390.0, 500.0]
+    roots = {"first": [0, 1, 2], "second": [3, 4], "all": [0, 1, 2, 3, 4]}
+    for name, seeds in roots.items():
+        for seed in seeds:
+            for env, scale in (("Hopper-v5", 1.0), ("Walker2d-v5", 2.0)):
+                a, b = scale * a_vals[seed], scale * b_vals[seed]
+                write_run(tmp_path / name, env, "sac", seed, [(50_000, 0.0), (100_000, a)], total=100_000)
+                write_run(tmp_path / name, env, "sb3-sac", seed, [(50_000, 0.0), (100_000, b)], total=100_000)
+        args = ["report", str(tmp_path / name), "--out", str(tmp_path / f"{name}-report"), "--budgets", "100000"]
+        assert main([*args, "--compare", "sac:sb3-sac", "--bootstrap-reps", "200"]) == 0
+    script = Path(__file__).parents[1] / "benchmarks" / "parity_pool.py"
+    summaries = [str(tmp_path / f"{name}-report" / "summary.json") for name in ("first", "second")]
+    out = subprocess.run([sys.executable, str(script), *summaries], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    rows = {line.split("|")[1].strip(): line.split("|") for line in out.stdout.splitlines() if "| 100k |" in line}
+    whole = json.loads((tmp_path / "all-report" / "summary.json").read_text())["comparisons"]
+    assert set(rows) == {"Hopper-v5", "Walker2d-v5"} and len(whole) == 2
+    for c in whole:
+        cells = [cell.strip() for cell in rows[c["env"]]]
+        assert cells[4] == "0-4 (5 v 5)"
+        assert cells[5] == f"{c['a_stat']['mean']:.0f} ± {c['a_stat']['sd']:.0f}"
+        assert cells[6] == f"{c['b_stat']['mean']:.0f} ± {c['b_stat']['sd']:.0f}"
+        assert cells[7].startswith(f"{c['a_iqm']['point']:.0f} [") and cells[8].startswith(
+            f"{c['b_iqm']['point']:.0f} ["
+        )
+        assert cells[9].startswith(f"{c['mean_difference']['point']:+.0f} [")
+        assert cells[10] == f"{c['iqm_ratio']:.2f}" and cells[11] == f"{c['iqm_permutation_p']:.2f}"
+    # the same seed in two files is one run counted twice: refused
+    twice = subprocess.run([sys.executable, str(script), summaries[0], summaries[0]], capture_output=True, text=True)
+    assert twice.returncode != 0 and "seeds [0, 1, 2] are in two of the files" in twice.stderr

@@ -135,6 +135,43 @@ def _interval(samples: np.ndarray) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def compare_values(
+    env: str,
+    a: str,
+    b: str,
+    budget: int,
+    at_a: tuple[int, np.ndarray],
+    at_b: tuple[int, np.ndarray],
+    reps: int,
+    rng: np.random.Generator,
+    perm_rng: np.random.Generator,
+    window: int = 0,
+) -> Comparison:
+    """A against B from each seed's score (``at_a``, ``at_b``: the step read and the [seeds] values): the means,
+    the IQMs with their percentile bootstrap intervals (the seeds of each label resampled apart), the difference
+    of the means with its interval, the IQM ratio and the permutation p-value of the IQM difference."""
+    (step_a, xa), (step_b, xb) = at_a, at_b
+    ra = xa[rng.integers(0, len(xa), size=(reps, len(xa)))]  # [reps, seeds of A]
+    rb = xb[rng.integers(0, len(xb), size=(reps, len(xb)))]
+    d = ra.mean(axis=1) - rb.mean(axis=1)
+    ia, ib = float(iqm(xa)), float(iqm(xb))
+    return Comparison(
+        env=env,
+        a=a,
+        b=b,
+        step=min(step_a, step_b),
+        budget=budget,
+        a_stat=Stat.of(xa, step_a),
+        b_stat=Stat.of(xb, step_b),
+        a_iqm=(ia, *_interval(iqm(ra))),
+        b_iqm=(ib, *_interval(iqm(rb))),
+        diff=(float(xa.mean() - xb.mean()), *_interval(d)),
+        iqm_ratio=ia / ib if ib != 0 else math.nan,
+        iqm_p=iqm_permutation_p(xa, xb, perm_rng),
+        window=window,
+    )
+
+
 def compare(
     groups: Sequence[Group],
     pairs: Sequence[tuple[str, str]],
@@ -166,30 +203,9 @@ def compare(
                 if va is None or vb is None:
                     notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
                     continue
-                (step_a, xa), (step_b, xb) = va, vb
-                if step_a != step_b:
-                    notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: read at {step_a} and {step_b}")
-                ra = xa[rng.integers(0, len(xa), size=(reps, len(xa)))]  # [reps, seeds of A]
-                rb = xb[rng.integers(0, len(xb), size=(reps, len(xb)))]
-                d = ra.mean(axis=1) - rb.mean(axis=1)
-                ia, ib = float(iqm(xa)), float(iqm(xb))
-                out.append(
-                    Comparison(
-                        env=env,
-                        a=a,
-                        b=b,
-                        step=min(step_a, step_b),
-                        budget=budget,
-                        a_stat=Stat.of(xa, step_a),
-                        b_stat=Stat.of(xb, step_b),
-                        a_iqm=(ia, *_interval(iqm(ra))),
-                        b_iqm=(ib, *_interval(iqm(rb))),
-                        diff=(float(xa.mean() - xb.mean()), *_interval(d)),
-                        iqm_ratio=ia / ib if ib != 0 else math.nan,
-                        iqm_p=iqm_permutation_p(xa, xb, perm_rng),
-                        window=window,
-                    )
-                )
+                if va[0] != vb[0]:
+                    notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: read at {va[0]} and {vb[0]}")
+                out.append(compare_values(env, a, b, budget, va, vb, reps, rng, perm_rng, window))
     return out, notes
 
 

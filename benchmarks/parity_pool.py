@@ -1,0 +1,89 @@
+"""The parity comparison over the seeds of several reports pooled: each seed's return at the reports' last budget.
+
+    python benchmarks/parity_pool.py docs/parity/summary.json docs/parity/hopper-sac-seeds-5-9/summary.json
+
+Each summary.json (written by ``dpsac report``) holds, in its ``aggregate`` section, every seed's normalised score
+on every task at the step the aggregate reads (the last budget all curves reach); undoing the normalisation
+(score x (reference - random) + random, with the normalisers in the same file) gives back the seed's mean
+evaluation return there. The seeds of a label on a task are pooled over the files (a seed may appear in one file
+only: runs of the same seed are not two samples), and each dpsac label is compared with its SB3 one by the
+report's own statistics (``dpsac.report.compare.compare_values``: the difference of the means with its bootstrap
+interval, the IQMs, their ratio and the permutation p-value). This is how seeds whose run directories are gone
+(only their report is left) join later ones.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+from dpsac.report.compare import compare_values
+
+
+def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, float]]]:
+    """(the step read, {(task, label): {seed: mean evaluation return}}) from one summary.json's aggregate."""
+    agg = json.loads(summary.read_text()).get("aggregate") or {}
+    if not agg.get("labels"):
+        raise SystemExit(f"parity_pool: {summary} has no aggregate section (made by dpsac report)")
+    steps = set(agg["steps"].values())
+    if len(steps) != 1:
+        raise SystemExit(f"parity_pool: {summary} reads its tasks at different steps ({sorted(steps)})")
+    out: dict[tuple[str, str], dict[int, float]] = {}
+    for label, entry in agg["labels"].items():
+        scores = np.asarray(entry["scores"], dtype=np.float64)  # [seeds, tasks]
+        for j, task in enumerate(agg["tasks"]):
+            norm = agg["normalisers"][task]
+            returns = norm["random"] + scores[:, j] * (norm["reference"] - norm["random"])
+            out[(task, label)] = dict(zip((int(s) for s in entry["seeds"]), returns.tolist(), strict=True))
+    return steps.pop(), out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("summaries", type=Path, nargs="+", help="summary.json files of dpsac report")
+    p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (the report's default)")
+    ns = p.parse_args()
+    pooled: dict[tuple[str, str], dict[int, float]] = {}
+    steps = set()
+    for path in ns.summaries:
+        step, values = seed_values(path)
+        steps.add(step)
+        for key, by_seed in values.items():
+            twice = set(by_seed) & set(pooled.get(key, {}))
+            if twice:
+                raise SystemExit(f"parity_pool: {key[0]} / {key[1]} seeds {sorted(twice)} are in two of the files")
+            pooled.setdefault(key, {}).update(by_seed)
+    if len(steps) != 1:
+        raise SystemExit(f"parity_pool: the files read different steps ({sorted(steps)})")
+    step = steps.pop()
+    rng, perm_rng = np.random.default_rng(0), np.random.default_rng([0, 1])  # as dpsac report's --seed 0
+    print(
+        "| task | step | algo | seeds | dpsac mean ± S.D. | SB3 mean ± S.D. | dpsac IQM [95% CI] | SB3 IQM [95% CI] "
+        "| dpsac - SB3 [95% CI] | IQM ratio | perm. p |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for task, label in sorted(pooled):
+        theirs = pooled.get((task, f"sb3-{label}"))
+        if label.startswith("sb3-") or theirs is None:
+            continue
+        ours = pooled[(task, label)]
+        if sorted(ours) != sorted(theirs):
+            print(f"parity_pool: {task} {label}: seeds {sorted(ours)} against {sorted(theirs)}; compared as they are")
+        xa = np.array([ours[s] for s in sorted(ours)])
+        xb = np.array([theirs[s] for s in sorted(theirs)])
+        c = compare_values(task, label, f"sb3-{label}", step, (step, xa), (step, xb), ns.reps, rng, perm_rng)
+        seeds = sorted(set(ours) | set(theirs))
+        print(
+            f"| {task} | {step // 1000}k | {label.upper()} | {seeds[0]}-{seeds[-1]} ({len(xa)} v {len(xb)}) "
+            f"| {c.a_stat.mean:.0f} ± {c.a_stat.sd:.0f} | {c.b_stat.mean:.0f} ± {c.b_stat.sd:.0f} "
+            f"| {c.a_iqm[0]:.0f} [{c.a_iqm[1]:.0f}, {c.a_iqm[2]:.0f}] "
+            f"| {c.b_iqm[0]:.0f} [{c.b_iqm[1]:.0f}, {c.b_iqm[2]:.0f}] "
+            f"| {c.diff[0]:+.0f} [{c.diff[1]:+.0f}, {c.diff[2]:+.0f}] | {c.iqm_ratio:.2f} | {c.iqm_p:.2f} |"
+        )
+
+
+if __name__ == "__main__":
+    main()
