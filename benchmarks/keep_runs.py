@@ -13,10 +13,11 @@ already in DEST is overwritten only by a finished one; the events are merged lin
 from __future__ import annotations
 
 import argparse
-import shutil
 from pathlib import Path
 
+from dpsac.config import ConfigError
 from dpsac.report.load import RECORD_FILES, load_runs
+from dpsac.runs import atomic_write_bytes
 from dpsac.sweep import SWEEP_DIR
 
 
@@ -30,7 +31,7 @@ def keep_runs(src: Path, dest: Path) -> list[str]:
         target.mkdir(parents=True, exist_ok=True)
         for name in RECORD_FILES:
             if (run.path / name).exists():
-                shutil.copyfile(run.path / name, target / name)
+                atomic_write_bytes(target / name, (run.path / name).read_bytes())  # committed: never half a file
         kept.append(run.name)
     events = src / SWEEP_DIR / "events.jsonl"
     if events.exists():
@@ -39,7 +40,7 @@ def keep_runs(src: Path, dest: Path) -> list[str]:
         old = out.read_text().splitlines() if out.exists() else []
         seen = set(old)
         new = [line for line in events.read_text().splitlines() if line.strip() and line not in seen]
-        out.write_text("".join(f"{line}\n" for line in old + new))
+        atomic_write_bytes(out, "".join(f"{line}\n" for line in old + new).encode())
     return kept
 
 
@@ -48,7 +49,10 @@ def main() -> None:
     p.add_argument("src", type=Path, help="a sweep's --out: <src>/<env>/<label>/seed_<k>/")
     p.add_argument("dest", type=Path, help="where the records go, in the same layout")
     ns = p.parse_args()
-    kept = keep_runs(ns.src, ns.dest)
+    try:
+        kept = keep_runs(ns.src, ns.dest)
+    except ConfigError as e:
+        raise SystemExit(f"keep_runs: {e}") from None
     print(f"keep_runs: {len(kept)} finished runs of {ns.src} kept in {ns.dest}")
 
 

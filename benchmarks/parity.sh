@@ -38,19 +38,20 @@ if [ -n "${RECORDS:-}" ]; then
   "${PYTHON:-.venv/bin/python}" benchmarks/keep_runs.py "$OUT" "$RECORDS"
   src="$RECORDS"
 fi
+src=$(realpath "$src")
 # the report reads the complete pairs only (a seed of an algorithm whose dpsac and SB3 runs are both done) of
 # this call's TASKS, ALGOS and SEEDS, linked into one root, so that an unfinished seed does not cut every curve
 # short (the defaults give the protocol's 5 seeds; SEEDS="0 1 ... 9" ALGOS=sac adds SAC's further seeds)
 root="$OUT/report-root"
 rm -rf "$root"
 mkdir -p "$root"
-ln -s "$(realpath "$src")/_sweep" "$root/_sweep"
+ln -s "$src/_sweep" "$root/_sweep"
 done_run() { grep -qs '"state": "done"' "$1/status.json"; }
 compares=()
 for task in $TASKS; do
   for algo in $ALGOS; do
     for seed in $SEEDS; do
-      ours="$(realpath "$src")/$task/$algo/seed_$seed" theirs="$(realpath "$src")/$task/sb3-$algo/seed_$seed"
+      ours="$src/$task/$algo/seed_$seed" theirs="$src/$task/sb3-$algo/seed_$seed"
       done_run "$ours" && done_run "$theirs" \
         || { echo "parity: $task $algo seed $seed is not complete yet; left out of the report" >&2; continue; }
       mkdir -p "$root/$task/$algo" "$root/$task/sb3-$algo"

@@ -1,6 +1,6 @@
 """The parity comparison over the seeds of several reports pooled: each seed's return at the reports' last budget.
 
-    python benchmarks/parity_pool.py docs/parity/summary.json docs/parity/hopper-sac-seeds-5-9/summary.json
+    python benchmarks/parity_pool.py docs/parity/summary.json docs/parity/hopper-sac-seeds-5-8/summary.json
 
 Each summary.json (written by ``dpsac report``) holds, in its ``aggregate`` section, every seed's normalised score
 on every task at the step the aggregate reads (the last budget all curves reach); undoing the normalisation
@@ -25,7 +25,10 @@ from dpsac.report.compare import compare_values
 
 def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, float]]]:
     """(the step read, {(task, label): {seed: mean evaluation return}}) from one summary.json's aggregate."""
-    agg = json.loads(summary.read_text()).get("aggregate") or {}
+    try:
+        agg = json.loads(summary.read_text()).get("aggregate") or {}
+    except (OSError, ValueError, AttributeError) as e:
+        raise SystemExit(f"parity_pool: {summary} cannot be read as a report's summary.json ({e})") from None
     if not agg.get("labels"):
         raise SystemExit(f"parity_pool: {summary} has no aggregate section (made by dpsac report)")
     steps = set(agg["steps"].values())
