@@ -4,10 +4,11 @@
 
 A run directory is mostly its checkpoint (the replay buffer: megabytes); once the run is done, the report needs
 only its config.json, status.json and eval.csv (``dpsac.report.load.RECORD_FILES``), a few kilobytes, and the
-sweep's events.jsonl for the provenance (commands, wall time). Kept in the repository, they let a later session,
-on another machine, add seeds to a study and remake its report from every run so far:
-``dpsac report DEST ...``. Runs not finished are left out (they cannot be resumed from their records); a run
-already in DEST is overwritten only by a finished one; the events are merged line by line, each line once.
+sweep's events.jsonl for the provenance (commands, wall time); progress.csv is kept too (tens of kilobytes: the
+temperature, losses and entropy through training, for a look at how two runs differ). Kept in the repository,
+they let a later session, on another machine, add seeds to a study and remake its report from every run so
+far: ``dpsac report DEST ...``. Runs not finished are left out (they cannot be resumed from their records); a
+run already in DEST is overwritten only by a finished one; the events are merged line by line, each line once.
 """
 
 from __future__ import annotations
@@ -20,6 +21,8 @@ from dpsac.report.load import RECORD_FILES, load_runs
 from dpsac.runs import atomic_write_bytes
 from dpsac.sweep import SWEEP_DIR
 
+KEPT_FILES = (*RECORD_FILES, "progress.csv")
+
 
 def keep_runs(src: Path, dest: Path) -> list[str]:
     """Copies the records of ``src``'s finished runs into ``dest``; returns the names of the runs copied."""
@@ -29,7 +32,7 @@ def keep_runs(src: Path, dest: Path) -> list[str]:
             continue
         target = dest / run.path.relative_to(src)
         target.mkdir(parents=True, exist_ok=True)
-        for name in RECORD_FILES:
+        for name in KEPT_FILES:
             if (run.path / name).exists():
                 atomic_write_bytes(target / name, (run.path / name).read_bytes())  # committed: never half a file
         kept.append(run.name)

@@ -377,6 +377,7 @@ def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path,
     """benchmarks/keep_runs.py: the records of finished runs only, no checkpoint, and the events once each."""
     (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "checkpoint").mkdir()
     (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "checkpoint" / "buffer.bin").write_bytes(b"x" * 1000)
+    (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "progress.csv").write_text("step,alpha\n1000,0.2\n2000,0.17\n")
     dest = tmp_path / "kept"
     script = Path(__file__).parents[1] / "benchmarks" / "keep_runs.py"
     for _ in range(2):  # twice: a second call adds nothing
@@ -391,6 +392,8 @@ def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path,
         assert np.array_equal(kept[name].steps, run.steps) and np.array_equal(kept[name].returns, run.returns)
     assert not (dest / "Hopper-v5" / "dpsac" / "seed_1").exists()
     assert not (dest / "Hopper-v5" / "sac" / "seed_0" / "checkpoint").exists()
+    progress = Path("Hopper-v5") / "sac" / "seed_0" / "progress.csv"  # kept too: the training metrics
+    assert (dest / progress).read_bytes() == (runs_dir / progress).read_bytes()
     events = (dest / "_sweep" / "events.jsonl").read_text().splitlines()
     assert events == (runs_dir / "_sweep" / "events.jsonl").read_text().splitlines()
 

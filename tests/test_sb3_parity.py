@@ -633,3 +633,42 @@ def test_an_sb3_run_is_a_dpsac_run_directory_that_a_sweep_skips_when_done(tmp_pa
     train(p.configs[0], resume=True, progress=False)
     assert runs.read_csv(run_dir / "eval.csv") == rows
     assert runs.read_json(run_dir / "status.json")["state"] == "done"
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_an_sb3_runs_progress_csv_holds_sb3s_own_training_metrics(
+    algo: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """progress.csv of an SB3 run: its updates and episodes per row, and what SB3's logger holds in dpsac's
+    names; SAC's entropy (which SB3 does not log) is the mean -log pi of the actions SB3 itself sampled for its
+    policy loss, caught as it computes them."""
+    import stable_baselines3.sac.policies as sac_policies
+
+    log_probs: list[float] = []
+    own = sac_policies.Actor.action_log_prob
+
+    def caught(self: Any, obs: th.Tensor) -> tuple[th.Tensor, th.Tensor]:
+        a, logp = own(self, obs)
+        log_probs.append(float(logp.detach().mean()))
+        return a, logp
+
+    monkeypatch.setattr(sac_policies.Actor, "action_log_prob", caught)
+    cfg = Config(algo=algo, impl="sb3", out=str(tmp_path), **{**TINY_SB3, "log_every": 50})  # type: ignore[arg-type]
+    run_dir = train(cfg, progress=False)
+    rows = runs.read_csv(run_dir / "progress.csv")
+    assert [int(r["step"]) for r in rows] == [50, 100, 150, 200, 250, 300]
+    # SB3 updates after each step past its learning_starts (200): 50 updates in each of the last two rows
+    assert [int(r["updates"]) for r in rows] == [0, 0, 0, 0, 50, 50]
+    assert all(r["critic_loss"] == "" for r in rows[:4]) and all(float(r["critic_loss"]) > 0 for r in rows[4:])
+    episodes = [int(r["episodes"]) for r in rows]
+    assert episodes == sorted(episodes) and episodes[-1] >= 3
+    assert all(float(r["train_length"]) >= 1 for r in rows if r["episodes"] != "0" and r["train_length"] != "")
+    if algo == "td3":
+        assert all(r["policy_loss"] != "" for r in rows[4:])  # every second update moved the actor
+        return
+    # each update samples the current states' actions first, then the next states' (in the target)
+    current = log_probs[0::2]
+    assert len(current) == 100
+    for row, part in zip(rows[4:], (current[:50], current[50:]), strict=True):
+        assert float(row["entropy"]) == pytest.approx(-np.mean(part), abs=1e-5)
+        assert 0.0 < float(row["alpha"]) < cfg.init_alpha  # tuned down from 0.2: the entropy is above -dim(A)

@@ -79,6 +79,7 @@ def test_two_resumes_of_one_sb3_checkpoint_give_the_same_evaluations(tmp_path: P
     for root in ("a", "b"):
         train(Config(algo="sac", out=str(tmp_path / root), **TINY), resume=True, progress=False)
     assert steps(first / "eval.csv") == [100, 200, 300, 400]
+    assert steps(first / "progress.csv") == [200, 400]  # the first run's last row, then the resumed run's
     assert without(read_rows(first / "eval.csv"), "wall_time") == without(read_rows(twin / "eval.csv"), "wall_time")
     status = json.loads((first / "status.json").read_text())
     assert (status["state"], status["step"], status["impl"]) == ("done", 400, "sb3")

@@ -2,8 +2,9 @@
 
 The parity check of dpsac's agents: the same configuration trains SB3's implementation, and its runs are
 evaluated by dpsac's own protocol (the same evaluation seeds, episodes and steps) into the same files
-(``config.json``, ``status.json``, ``eval.csv``, and the final ``policy.safetensors``), so that ``dpsac report``
-draws them beside ours and ``dpsac eval`` runs their policies.
+(``config.json``, ``status.json``, ``eval.csv``, ``progress.csv`` with what SB3's logger holds in dpsac's names,
+and the final ``policy.safetensors``), so that ``dpsac report`` draws them beside ours and ``dpsac eval`` runs
+their policies.
 ``sb3_model`` is the one place where dpsac's settings are mapped to SB3's; what cannot be mapped is
 refused there (``check_sb3``), before anything is written. Needs the ``[bench]`` extra.
 
@@ -225,6 +226,61 @@ def restore(model: Any, arrays: dict[str, np.ndarray], meta: dict[str, Any], ste
     model.action_space.np_random.bit_generator.state = meta["action_space_rng"]
 
 
+def progress_columns(cfg: Config) -> list[str]:
+    """progress.csv's columns for an SB3 run: dpsac's own, where SB3's logger holds the same quantity."""
+    metrics = ["alpha", "alpha_loss", "critic_loss", "entropy", "policy_loss"] if cfg.algo == "sac" else []
+    metrics = metrics or ["critic_loss", "policy_loss"]
+    return ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length", *metrics]
+
+
+def train_metrics(model: Any, values: dict[str, Any], updates: range) -> dict[str, float]:
+    """What one ``train()`` call of SB3 logged (``values``: its logger's ``name_to_value``), in dpsac's names and
+    units; ``updates``: the gradient steps that call took (SB3's ``_n_updates`` before, after).
+
+    SB3 halves the sum of its critics' squared errors; dpsac's ``critic_loss`` is the sum. SB3 logs no entropy: its
+    temperature loss is -log(alpha) (logp + target) with alpha the temperature of the step, so the mean logp comes
+    back from it (exactly at one gradient step per call, as dpsac's settings give; a mean over the call's steps
+    otherwise). TD3's actor loss counts only where the call updated the actor (every ``policy_delay``-th update;
+    SB3's logger keeps the previous one otherwise)."""
+    out = {"critic_loss": 2.0 * float(values["train/critic_loss"])}
+    if hasattr(model, "policy_delay"):
+        if any(u % model.policy_delay == 0 for u in updates):
+            out["policy_loss"] = float(values["train/actor_loss"])
+        return out
+    alpha = float(values["train/ent_coef"])
+    out.update(alpha=alpha, policy_loss=float(values["train/actor_loss"]))
+    if "train/ent_coef_loss" in values and alpha != 1.0:  # autotuned: log(alpha) != 0 to divide by
+        out["alpha_loss"] = float(values["train/ent_coef_loss"])
+        out["entropy"] = out["alpha_loss"] / np.log(alpha) + float(model.target_entropy)
+    return out
+
+
+class _Window:
+    """progress.csv's current row: the updates' metrics (weighted by their gradient steps) and the episodes
+    that ended since the last row."""
+
+    def __init__(self) -> None:
+        self.sums: dict[str, float] = {}
+        self.counts: dict[str, int] = {}
+        self.updates = 0
+        self.returns: list[float] = []
+        self.lengths: list[int] = []
+
+    def add(self, metrics: dict[str, float], n: int) -> None:
+        self.updates += n
+        for k, v in metrics.items():
+            self.sums[k] = self.sums.get(k, 0.0) + n * v
+            self.counts[k] = self.counts.get(k, 0) + n
+
+    def row(self) -> dict[str, Any]:
+        return {
+            "updates": self.updates,
+            "train_return": float(np.mean(self.returns)) if self.returns else "",
+            "train_length": float(np.mean(self.lengths)) if self.lengths else "",
+            **{k: self.sums[k] / self.counts[k] for k in self.sums},
+        }
+
+
 class _Stop:
     """The signal that asked the run to stop (``train.deferred_signals`` sets it), or None."""
 
@@ -260,6 +316,7 @@ def train_sb3(cfg: Config, run_dir: Path, resume: bool = False) -> None:
         log.info("resumed %s at step %d (sb3)", run_dir, start)
     runs.truncate_logs(run_dir, start)
     eval_log = runs.CSVLog(run_dir / "eval.csv", EVAL_COLUMNS)
+    progress_log = runs.CSVLog(run_dir / "progress.csv", progress_columns(cfg))
     t_start = time.perf_counter()
     spent_evaluating = 0.0
     stop = _Stop()
@@ -294,19 +351,44 @@ def train_sb3(cfg: Config, run_dir: Path, resume: bool = False) -> None:
         """dpsac's schedule around SB3's loop: at each step (before SB3's update of that step), the evaluation;
         between steps (after the update, the step's transition stored), the checkpoint, and the stop."""
 
-        halted_at: int | None = None
+        def __init__(self) -> None:
+            super().__init__()
+            self.halted_at: int | None = None
+            self.n_updates = int(model._n_updates)  # SB3's count of gradient steps, as of the last row
+            self.window, self.window_start, self.window_time = _Window(), start, train_time
 
         def _on_rollout_start(self) -> None:
             step = int(self.num_timesteps)
+            self._log_progress(step)
             if step != start and (step % cfg.checkpoint_every == 0 or stop.signal is not None):
                 checkpoint(step)
             if stop.signal is not None:
                 self.halted_at = step
 
+        def _log_progress(self, step: int) -> None:
+            """After the update of ``step`` (SB3 updates after each step's transition is stored): its metrics
+            into the window, and every ``log_every`` steps the window as a progress.csv row."""
+            now = int(model._n_updates)
+            if now > self.n_updates:
+                metrics = train_metrics(model, model.logger.name_to_value, range(self.n_updates + 1, now + 1))
+                self.window.add(metrics, now - self.n_updates)
+                self.n_updates = now
+            if step == start or (step % cfg.log_every != 0 and step != cfg.total_steps):
+                return
+            t = trained_for()
+            sps = round((step - self.window_start) / (t - self.window_time), 2) if t > self.window_time else ""
+            row = {"step": step, "wall_time": round(t, 3), "sps": sps, "episodes": model._episode_num}
+            progress_log.append({**row, **self.window.row()})
+            self.window, self.window_start, self.window_time = _Window(), step, t
+
         def _on_step(self) -> bool:
             nonlocal spent_evaluating, last_eval
             if self.halted_at is not None:
                 return False  # this step is not stored: the checkpoint holds the one before it
+            for info in self.locals["infos"]:  # SB3's Monitor adds the episode's return and length at its end
+                if "episode" in info:
+                    self.window.returns.append(float(info["episode"]["r"]))
+                    self.window.lengths.append(int(info["episode"]["l"]))
             step = int(self.num_timesteps)
             if step % cfg.eval_every != 0 and step != cfg.total_steps:
                 return True
@@ -336,12 +418,14 @@ def train_sb3(cfg: Config, run_dir: Path, resume: bool = False) -> None:
         if callback.halted_at is not None:
             assert stop.signal is not None
             raise Interrupted(stop.signal, callback.halted_at)
+        callback._log_progress(int(model.num_timesteps))  # the last update's row: no rollout follows it
     except BaseException as e:
         step = callback.halted_at if callback.halted_at is not None else int(model.num_timesteps)
         write_status("interrupted" if isinstance(e, (KeyboardInterrupt, Interrupted)) else "failed", step, str(e))
         raise
     finally:
         eval_log.close()
+        progress_log.close()
         env.close()
         eval_env.close()
     # as a dpsac run ends: a checkpoint (a later --resume with more total_steps goes on from it), and the final
