@@ -23,7 +23,7 @@ from dpsac.cli import main
 from dpsac.sweep.slurm import job_states
 
 ROOT = Path(__file__).resolve().parent.parent
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("slurm")]  # one local cluster at a time
 
 # Tiny but real Hopper-v5 runs: evaluations and checkpoints every 500 steps
 TINY = [

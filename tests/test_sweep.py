@@ -479,6 +479,7 @@ def test_a_failing_variant_does_not_stop_the_others(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray at a time
 def test_ray_backend_on_a_local_ray_on_loopback(tmp_path: Path) -> None:
     pytest.importorskip("ray", reason="Ray is not installed here (pip install 'dpsac[ray]')")
     out = tmp_path / "runs"
@@ -495,6 +496,7 @@ def test_ray_backend_on_a_local_ray_on_loopback(tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.xdist_group("ray")  # one local Ray at a time
 def test_ray_backend_trains_a_population_in_one_task(tmp_path: Path) -> None:
     pytest.importorskip("ray", reason="Ray is not installed here (pip install 'dpsac[ray]')")
     out = tmp_path / "runs"
