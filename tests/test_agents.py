@@ -587,6 +587,7 @@ def test_bfloat16_matmuls_round_the_update_but_keep_it_float32(algo: str) -> Non
     assert acts[1].dtype == np.float32 and 0 < np.max(np.abs(acts[1] - acts[0])) < 5e-2
 
 
+@pytest.mark.slow  # a stacked and two single bfloat16 updates, each its own compile (about 15 s): CI's slow step
 def test_bfloat16_update_stacked_over_seeds_runs_as_each_seed_alone() -> None:
     """A population vmaps the update over seeds, which turns the members' 2-D bfloat16 dots into batched ones:
     they must still run (XLA's CPU runtime lacks some batched bf16 layouts) and give each seed's own update."""

@@ -101,6 +101,7 @@ def test_a_summary_with_every_step_dropped_leaves_the_figures_empty() -> None:
     assert row == {"bias_steps": 0, "bias_dropped": 10, "bias_episode_return": 10.0}
 
 
+@pytest.mark.slow  # two real runs with the diagnostic, compile-bound (about 25 s): CI's slow step
 @pytest.mark.parametrize("algo", ["td3", "dpsac"])
 def test_a_run_on_a_task_with_a_known_return_records_it_exactly(tmp_path: Path, algo: str) -> None:
     """Reward 1 at every step, truncated at 50 steps: the realised reward part is known to float64 rounding, for

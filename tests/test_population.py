@@ -55,6 +55,7 @@ def first_rows(run_dir: Path, n: int) -> list[dict[str, str]]:
     return [r for r in read_rows(run_dir / "progress.csv") if int(r["updates"]) > 0][:n]
 
 
+@pytest.mark.slow  # the population fixture: a population and a run alone (about 20 s)
 def test_a_seed_of_a_population_matches_the_seed_alone(population: tuple[Path, Path]) -> None:
     pop, alone = population
     # the same transitions: warm-up actions come from the seed's own generator, and the task is the same
@@ -70,6 +71,7 @@ def test_a_seed_of_a_population_matches_the_seed_alone(population: tuple[Path, P
     assert float(other["critic_loss"]) != pytest.approx(float(first_rows(seed_dir(pop, 0), 1)[0]["critic_loss"]))
 
 
+@pytest.mark.slow  # the same fixture
 def test_every_seed_writes_the_run_directory_a_run_alone_writes(population: tuple[Path, Path]) -> None:
     pop, alone = population
     expected = {p.name for p in seed_dir(alone, 0).iterdir() if not p.name.startswith("events.out")}
@@ -228,6 +230,7 @@ def test_train_seeds_on_the_command_line(tmp_path: Path) -> None:
         assert clash.returncode == 2 and "conflict" in clash.stderr and len(clash.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.slow  # a population and two runs alone, each its own compile (about 13 s)
 def test_several_updates_per_step_in_a_population(tmp_path: Path) -> None:
     cfg = Config(
         algo="td3",
