@@ -398,6 +398,37 @@ def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path,
     assert events == (runs_dir / "_sweep" / "events.jsonl").read_text().splitlines()
 
 
+def test_training_metrics_tabulates_each_labels_progress_by_hand(tmp_path: Path) -> None:
+    """benchmarks/training_metrics.py: per label and step, the seeds' means of the progress.csv rows in the window
+    (an empty cell left out), and their mean ± S.D.; a run still training is left out; a bad column is one line."""
+    rows: dict[int, list[tuple[int, float | str]]] = {
+        0: [(4_000, 0.1), (5_000, 0.3), (10_000, 0.5)],
+        1: [(4_000, 0.2), (5_000, ""), (10_000, 0.9)],  # "": an empty cell
+    }
+    for seed, progress in rows.items():
+        for label in ("sac", "sb3-sac"):
+            evals = [(5_000, 10.0 * (seed + 1)), (10_000, 50.0)]
+            d = write_run(tmp_path, "Hopper-v5", label, seed, evals, total=10_000)
+            scale = 1 if label == "sac" else 2
+            lines = "".join(f"{step},{'' if isinstance(a, str) else repr(scale * a)}\n" for step, a in progress)
+            (d / "progress.csv").write_text("step,alpha\n" + lines)
+    unfinished = write_run(tmp_path, "Hopper-v5", "sac", 2, [(5_000, 99.0)], state="running", total=10_000)
+    (unfinished / "progress.csv").write_text("step,alpha\n5000,9.0\n")
+    script = Path(__file__).parents[1] / "benchmarks" / "training_metrics.py"
+    args = [sys.executable, str(script), str(tmp_path), "--steps", "5000", "10000", "--window", "2000"]
+    out = subprocess.run([*args, "--metrics", "alpha"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    table = out.stdout.splitlines()
+    # seed 0: (0.1 + 0.3) / 2 at 5k, seed 1: 0.2 (its 5k cell is empty); at 10k 0.5 and 0.9
+    assert table[2] == "| Hopper-v5 | sac | 5k | 0 1 | 15.00 ± 7.07 | 0.2000 ± 0.0000 |"
+    assert table[3] == f"| Hopper-v5 | sac | 10k | 0 1 | 50.00 ± 0.00 | 0.7000 ± {np.std([0.5, 0.9], ddof=1):.4f} |"
+    assert table[4] == "| Hopper-v5 | sb3-sac | 5k | 0 1 | 15.00 ± 7.07 | 0.4000 ± 0.0000 |" and len(table) == 6
+    bad = subprocess.run([*args, "--metrics", "entropy"], capture_output=True, text=True)
+    assert bad.returncode == 1 and bad.stderr.strip().splitlines() == [
+        "training_metrics: no progress.csv column ['entropy']; there are ['alpha', 'step']"
+    ]
+
+
 @pytest.mark.slow  # three reports: about 10 s
 def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_path: Path) -> None:
     """benchmarks/parity_pool.py: seeds 0-2 in one report and 3-4 in another, pooled from their summary.json,
