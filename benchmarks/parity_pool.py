@@ -8,8 +8,9 @@ on every task at the step the aggregate reads (the last budget all curves reach)
 evaluation return there. The seeds of a label on a task are pooled over the files (a seed may appear in one file
 only: runs of the same seed are not two samples), and each dpsac label is compared with its SB3 one by the
 report's own statistics (``dpsac.report.compare.compare_values``: the difference of the means with its bootstrap
-interval, the IQMs, their ratio and the permutation p-value). This is how seeds whose run directories are gone
-(only their report is left) join later ones.
+interval, the IQMs, their ratio and the permutation p-value); ``--compare A:B ...`` compares other pairs of labels
+(for example a variant against both: ``--compare sac-tanh-eps:sb3-sac sac-tanh-eps:sac``). This is how seeds whose
+run directories are gone (only their report is left) join later ones.
 """
 
 from __future__ import annotations
@@ -44,9 +45,24 @@ def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, flo
     return steps.pop(), out
 
 
+def pairs(wanted: list[str] | None, labels: set[str]) -> list[tuple[str, str]]:
+    """The (A, B) label pairs to compare: ``wanted`` ("A:B"), or each label L against sb3-L where both exist."""
+    if wanted is None:
+        return sorted((label, f"sb3-{label}") for label in labels if f"sb3-{label}" in labels)
+    out = []
+    for pair in wanted:
+        a, sep, b = pair.partition(":")
+        missing = [x for x in (a, b) if x not in labels]
+        if not sep or not a or not b or missing:
+            raise SystemExit(f"parity_pool: --compare {pair!r} needs A:B of the labels found ({sorted(labels)})")
+        out.append((a, b))
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("summaries", type=Path, nargs="+", help="summary.json files of dpsac report")
+    p.add_argument("--compare", nargs="+", metavar="A:B", help="label pairs (default: each L against sb3-L)")
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (the report's default)")
     ns = p.parse_args()
     pooled: dict[tuple[str, str], dict[int, float]] = {}
@@ -62,30 +78,29 @@ def main() -> None:
     if len(steps) != 1:
         raise SystemExit(f"parity_pool: the files read different steps ({sorted(steps)})")
     step = steps.pop()
+    compared = pairs(ns.compare, {label for _, label in pooled})
     rng, perm_rng = np.random.default_rng(0), np.random.default_rng([0, 1])  # as dpsac report's --seed 0
     print(
-        "| task | step | algo | seeds | dpsac mean ± S.D. | SB3 mean ± S.D. | dpsac IQM [95% CI] | SB3 IQM [95% CI] "
-        "| dpsac - SB3 [95% CI] | IQM ratio | perm. p |"
+        "| task | step | A - B | seeds | A mean ± S.D. | B mean ± S.D. | A IQM [95% CI] | B IQM [95% CI] "
+        "| A - B [95% CI] | IQM ratio | perm. p |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
-    for task, label in sorted(pooled):
-        theirs = pooled.get((task, f"sb3-{label}"))
-        if label.startswith("sb3-") or theirs is None:
-            continue
-        ours = pooled[(task, label)]
-        if sorted(ours) != sorted(theirs):
-            print(f"parity_pool: {task} {label}: seeds {sorted(ours)} against {sorted(theirs)}; compared as they are")
-        xa = np.array([ours[s] for s in sorted(ours)])
-        xb = np.array([theirs[s] for s in sorted(theirs)])
-        c = compare_values(task, label, f"sb3-{label}", step, (step, xa), (step, xb), ns.reps, rng, perm_rng)
-        seeds = sorted(set(ours) | set(theirs))
-        print(
-            f"| {task} | {step // 1000}k | {label.upper()} | {seeds[0]}-{seeds[-1]} ({len(xa)} v {len(xb)}) "
-            f"| {c.a_stat.mean:.0f} ± {c.a_stat.sd:.0f} | {c.b_stat.mean:.0f} ± {c.b_stat.sd:.0f} "
-            f"| {c.a_iqm[0]:.0f} [{c.a_iqm[1]:.0f}, {c.a_iqm[2]:.0f}] "
-            f"| {c.b_iqm[0]:.0f} [{c.b_iqm[1]:.0f}, {c.b_iqm[2]:.0f}] "
-            f"| {c.diff[0]:+.0f} [{c.diff[1]:+.0f}, {c.diff[2]:+.0f}] | {c.iqm_ratio:.2f} | {c.iqm_p:.2f} |"
-        )
+    for a, b in compared:
+        for task in sorted({t for t, _ in pooled}):
+            ours, theirs = pooled.get((task, a)), pooled.get((task, b))
+            if ours is None or theirs is None:
+                continue
+            xa = np.array([ours[s] for s in sorted(ours)])
+            xb = np.array([theirs[s] for s in sorted(theirs)])
+            c = compare_values(task, a, b, step, (step, xa), (step, xb), ns.reps, rng, perm_rng)
+            seeds = sorted(set(ours) | set(theirs))
+            print(
+                f"| {task} | {step // 1000}k | {a} - {b} | {seeds[0]}-{seeds[-1]} ({len(xa)} v {len(xb)}) "
+                f"| {c.a_stat.mean:.0f} ± {c.a_stat.sd:.0f} | {c.b_stat.mean:.0f} ± {c.b_stat.sd:.0f} "
+                f"| {c.a_iqm[0]:.0f} [{c.a_iqm[1]:.0f}, {c.a_iqm[2]:.0f}] "
+                f"| {c.b_iqm[0]:.0f} [{c.b_iqm[1]:.0f}, {c.b_iqm[2]:.0f}] "
+                f"| {c.diff[0]:+.0f} [{c.diff[1]:+.0f}, {c.diff[2]:+.0f}] | {c.iqm_ratio:.2f} | {c.iqm_p:.2f} |"
+            )
 
 
 if __name__ == "__main__":

@@ -461,6 +461,17 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
         )
         assert cells[9].startswith(f"{c['mean_difference']['point']:+.0f} [")
         assert cells[10] == f"{c['iqm_ratio']:.2f}" and cells[11] == f"{c['iqm_permutation_p']:.2f}"
+
+    def pool(*extra: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run([sys.executable, str(script), *summaries, *extra], capture_output=True, text=True)
+
+    named = pool("--compare", "sb3-sac:sac")  # B against A: the same seeds, the difference negated
+    flipped = [line for line in named.stdout.splitlines() if "| Hopper-v5 | 100k | sb3-sac - sac |" in line]
+    assert named.returncode == 0 and len(flipped) == 1
+    hopper = next(c for c in whole if c["env"] == "Hopper-v5")
+    assert flipped[0].split("|")[9].strip().startswith(f"{-hopper['mean_difference']['point']:+.0f} [")
+    unknown = pool("--compare", "sac:td3")  # no td3 here: one line, before any table
+    assert unknown.returncode != 0 and unknown.stdout == "" and "'sac:td3' needs A:B of the labels" in unknown.stderr
     # the same seed in two files is one run counted twice: refused
     twice = subprocess.run([sys.executable, str(script), summaries[0], summaries[0]], capture_output=True, text=True)
     assert twice.returncode != 0 and "seeds [0, 1, 2] are in two of the files" in twice.stderr
