@@ -42,10 +42,10 @@ not_in_nav: |
   /parity/aggregate.md
   /parity/compare.md
   /parity/compare-window.md
-  /parity/hopper-sac-seeds-5-8/table.md
-  /parity/hopper-sac-seeds-5-8/aggregate.md
-  /parity/hopper-sac-seeds-5-8/compare.md
-  /parity/hopper-sac-seeds-5-8/compare-window.md
+  /parity/hopper-sac-seeds-5-9/table.md
+  /parity/hopper-sac-seeds-5-9/aggregate.md
+  /parity/hopper-sac-seeds-5-9/compare.md
+  /parity/hopper-sac-seeds-5-9/compare-window.md
 
 markdown_extensions:
   - admonition
