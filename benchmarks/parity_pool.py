@@ -45,6 +45,14 @@ def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, flo
     return steps.pop(), out
 
 
+def span(seeds: dict[int, float]) -> str:
+    """0-4 for a run of seeds, 0, 2, 5 otherwise."""
+    ordered = sorted(seeds)
+    if ordered == list(range(ordered[0], ordered[-1] + 1)):
+        return f"{ordered[0]}-{ordered[-1]}"
+    return ", ".join(map(str, ordered))
+
+
 def pairs(wanted: list[str] | None, labels: set[str]) -> list[tuple[str, str]]:
     """The (A, B) label pairs to compare: ``wanted`` ("A:B"), or each label L against sb3-L where both exist."""
     if wanted is None:
@@ -79,7 +87,6 @@ def main() -> None:
         raise SystemExit(f"parity_pool: the files read different steps ({sorted(steps)})")
     step = steps.pop()
     compared = pairs(ns.compare, {label for _, label in pooled})
-    rng, perm_rng = np.random.default_rng(0), np.random.default_rng([0, 1])  # as dpsac report's --seed 0
     print(
         "| task | step | A - B | seeds | A mean ± S.D. | B mean ± S.D. | A IQM [95% CI] | B IQM [95% CI] "
         "| A - B [95% CI] | IQM ratio | perm. p |"
@@ -92,10 +99,13 @@ def main() -> None:
                 continue
             xa = np.array([ours[s] for s in sorted(ours)])
             xb = np.array([theirs[s] for s in sorted(theirs)])
+            # fresh generators for each comparison, as dpsac report's --seed 0 draws for its first: a row's
+            # interval does not depend on which other pairs are asked for, or in what order
+            rng, perm_rng = np.random.default_rng(0), np.random.default_rng([0, 1])
             c = compare_values(task, a, b, step, (step, xa), (step, xb), ns.reps, rng, perm_rng)
-            seeds = sorted(set(ours) | set(theirs))
+            seeds = span(ours) if sorted(ours) == sorted(theirs) else f"{span(ours)} v {span(theirs)}"
             print(
-                f"| {task} | {step // 1000}k | {a} - {b} | {seeds[0]}-{seeds[-1]} ({len(xa)} v {len(xb)}) "
+                f"| {task} | {step // 1000}k | {a} - {b} | {seeds} ({len(xa)} v {len(xb)}) "
                 f"| {c.a_stat.mean:.0f} ± {c.a_stat.sd:.0f} | {c.b_stat.mean:.0f} ± {c.b_stat.sd:.0f} "
                 f"| {c.a_iqm[0]:.0f} [{c.a_iqm[1]:.0f}, {c.a_iqm[2]:.0f}] "
                 f"| {c.b_iqm[0]:.0f} [{c.b_iqm[1]:.0f}, {c.b_iqm[2]:.0f}] "
