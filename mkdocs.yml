@@ -46,6 +46,8 @@ not_in_nav: |
   /parity/hopper-sac-seeds-5-9/aggregate.md
   /parity/hopper-sac-seeds-5-9/compare.md
   /parity/hopper-sac-seeds-5-9/compare-window.md
+  /parity/tanh-eps/table.md
+  /parity/tanh-eps/aggregate.md
 
 markdown_extensions:
   - admonition
