@@ -18,6 +18,7 @@ echo "== fast tests"; .venv/bin/python -m pytest -m "not slow" -q --durations=10
 if [ "${1:-}" != "--fast" ]; then
   # two workers here too, each taking the next test as it frees (the eight Pendulum checks, 1-3 minutes each,
   # were all on one worker when each file had one, the critical path of the step); the tests that start a
-  # local Slurm or Ray stay together on one worker (xdist_group), so that no two clusters start at once
+  # local Slurm or Ray stay together on one worker (xdist_group), so that no two clusters start at once, and
+  # so do those of one costly module fixture, so that it is built once
   echo "== slow learning checks"; .venv/bin/python -m pytest -m slow -q --durations=0 -n 2 --dist loadgroup
 fi

@@ -8,28 +8,22 @@ from pathlib import Path
 
 import pytest
 
-from dpsac import Config, train
+from dpsac import Config
 from dpsac.cli import main
+from dpsac.config import resolve
+from dpsac.envs import make_env
+
+from helpers import random_policy
 
 
 @pytest.fixture(scope="module")
 def toy_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A finished run of a 1-dimensional task, whose policy cannot drive Hopper."""
-    root = tmp_path_factory.mktemp("toy")
-    return train(
-        Config(
-            algo="sac",
-            env="toy_envs:PointEnv",
-            total_steps=150,
-            exploration_steps=100,
-            batch_size=32,
-            hidden=(8, 8),
-            eval_every=150,
-            eval_episodes=1,
-            out=str(root),
-        ),
-        progress=False,
-    )
+    """A run of a 1-dimensional task with its final policy (initial weights: what is checked here is the files,
+    not the training, which would spend seconds compiling), a policy that cannot drive Hopper."""
+    cfg = resolve(Config(algo="sac", env="toy_envs:PointEnv", hidden=(8, 8)))
+    run_dir = tmp_path_factory.mktemp("toy")
+    random_policy(run_dir, cfg, make_env(cfg.env)[1], seed=0)
+    return run_dir
 
 
 def _foreign_policy(tmp: Path, run: Path) -> str:

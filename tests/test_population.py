@@ -55,7 +55,10 @@ def first_rows(run_dir: Path, n: int) -> list[dict[str, str]]:
     return [r for r in read_rows(run_dir / "progress.csv") if int(r["updates"]) > 0][:n]
 
 
-@pytest.mark.slow  # the population fixture: a population and a run alone (about 20 s)
+# the population fixture (a population and a run alone, about 20 s) serves three tests: in CI's slow step, on
+# one worker (xdist_group), so that it is built once
+@pytest.mark.slow
+@pytest.mark.xdist_group("population")
 def test_a_seed_of_a_population_matches_the_seed_alone(population: tuple[Path, Path]) -> None:
     pop, alone = population
     # the same transitions: warm-up actions come from the seed's own generator, and the task is the same
@@ -71,7 +74,8 @@ def test_a_seed_of_a_population_matches_the_seed_alone(population: tuple[Path, P
     assert float(other["critic_loss"]) != pytest.approx(float(first_rows(seed_dir(pop, 0), 1)[0]["critic_loss"]))
 
 
-@pytest.mark.slow  # the same fixture
+@pytest.mark.slow
+@pytest.mark.xdist_group("population")
 def test_every_seed_writes_the_run_directory_a_run_alone_writes(population: tuple[Path, Path]) -> None:
     pop, alone = population
     expected = {p.name for p in seed_dir(alone, 0).iterdir() if not p.name.startswith("events.out")}
@@ -117,6 +121,8 @@ def test_a_task_in_its_own_process_steps_bit_for_bit_as_in_the_trainers_thread()
         remote.close()
 
 
+@pytest.mark.slow
+@pytest.mark.xdist_group("population")
 def test_a_population_with_task_processes_trains_as_with_its_tasks_in_the_trainers_thread(
     population: tuple[Path, Path], tmp_path: Path
 ) -> None:
