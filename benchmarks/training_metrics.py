@@ -13,7 +13,6 @@ One line per label and step, with the seeds' values in seed order; the runs need
 from __future__ import annotations
 
 import argparse
-import csv
 import math
 from collections import defaultdict
 from pathlib import Path
@@ -22,14 +21,15 @@ import numpy as np
 
 from dpsac.config import ConfigError
 from dpsac.report.load import RunData, load_runs
+from dpsac.runs import read_csv
 
 METRICS = ("alpha", "entropy", "critic_loss", "policy_loss")
 
 
-def window_means(path: Path, steps: list[int], window: int, metrics: list[str]) -> dict[int, dict[str, float]]:
-    """{step: {metric: mean of the rows in (step - window, step]}} from one progress.csv (NaN: no value)."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+def window_means(
+    rows: list[dict[str, str]], steps: list[int], window: int, metrics: list[str]
+) -> dict[int, dict[str, float]]:
+    """{step: {metric: mean of the rows in (step - window, step]}} from one progress.csv's rows (NaN: no value)."""
     out: dict[int, dict[str, float]] = {}
     for step in steps:
         inside = [r for r in rows if step - window < int(float(r["step"])) <= step]
@@ -52,14 +52,16 @@ def mean_sd(values: list[float]) -> str:
     return f"{mean:.{places}f} ± {sd:.{places}f}"
 
 
-def table(runs: list[RunData], steps: list[int], window: int, metrics: list[str]) -> list[str]:
+def table(
+    runs: list[RunData], progress: dict[Path, list[dict[str, str]]], steps: list[int], window: int, metrics: list[str]
+) -> list[str]:
     by_label: dict[tuple[str, str], list[RunData]] = defaultdict(list)
     for run in sorted(runs, key=lambda r: (r.env, r.label, r.seed)):
         by_label[(run.env, run.label)].append(run)
     header = ["task", "label", "step", "seeds", "eval return", *metrics]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
     for (env, label), group in by_label.items():
-        means = {run.seed: window_means(run.path / "progress.csv", steps, window, metrics) for run in group}
+        means = {run.seed: window_means(progress[run.path], steps, window, metrics) for run in group}
         for step in steps:
             cells = [env, label, f"{step // 1000}k", " ".join(str(r.seed) for r in group)]
             for values in (
@@ -97,14 +99,12 @@ def main() -> None:
     ]
     if not runs:
         raise SystemExit(f"training_metrics: no finished run with a progress.csv under {ns.runs} (task={ns.task!r})")
-    columns = set()
-    for r in runs:
-        with open(r.path / "progress.csv", newline="") as f:
-            columns |= set(next(csv.reader(f), []))
+    progress = {r.path: read_csv(r.path / "progress.csv") for r in runs}  # each file read once
+    columns = {c for rows in progress.values() for row in rows for c in row}
     unknown = [m for m in ns.metrics if m not in columns]
     if unknown:
         raise SystemExit(f"training_metrics: no progress.csv column {unknown}; there are {sorted(columns)}")
-    print("\n".join(table(runs, ns.steps, ns.window, ns.metrics)))
+    print("\n".join(table(runs, progress, ns.steps, ns.window, ns.metrics)))
 
 
 if __name__ == "__main__":

@@ -228,8 +228,8 @@ def restore(model: Any, arrays: dict[str, np.ndarray], meta: dict[str, Any], ste
 
 def progress_columns(cfg: Config) -> list[str]:
     """progress.csv's columns for an SB3 run: dpsac's own, where SB3's logger holds the same quantity."""
-    metrics = ["alpha", "alpha_loss", "critic_loss", "entropy", "policy_loss"] if cfg.algo == "sac" else []
-    metrics = metrics or ["critic_loss", "policy_loss"]
+    sac = ["alpha", "alpha_loss", "critic_loss", "entropy", "policy_loss"]
+    metrics = sac if cfg.algo == "sac" else ["critic_loss", "policy_loss"]
     return ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length", *metrics]
 
 
