@@ -13,7 +13,10 @@ from helpers import read_rows
 
 # Pendulum's returns run from about -1,600 (random) to about -150 (solved); -300 is a swing-up that holds.
 THRESHOLD = -300.0
-STEPS = 15_000
+# Steps per check: SAC and DP-SAC are at about -120 by 10k (every case here, float32 and bfloat16, measured
+# at 2.5k intervals), TD3 learns later (seed 0 is still at -314 at 10k) and keeps 15k; the checks are the bulk of
+# CI's slow step, so each runs only as long as its algorithm needs, with 2.5k steps of margin past the swing-up.
+STEPS: dict[Algo, int] = {"dpsac": 10_000, "sac": 10_000, "td3": 15_000}
 
 
 @pytest.mark.slow
@@ -25,12 +28,12 @@ STEPS = 15_000
 )
 def test_learns_pendulum(algo: Algo, seed: int, matmul_dtype: MatmulDtype, tmp_path: Path) -> None:
     cfg = Config(
-        algo=algo, env="Pendulum-v1", seed=seed, total_steps=STEPS, eval_every=2_500, eval_episodes=5,
+        algo=algo, env="Pendulum-v1", seed=seed, total_steps=STEPS[algo], eval_every=2_500, eval_episodes=5,
         out=str(tmp_path), matmul_dtype=matmul_dtype,
     )  # fmt: skip
     d = train(cfg, progress=False)
     evals = read_rows(d / "eval.csv")
-    assert int(evals[-1]["step"]) == STEPS
+    assert int(evals[-1]["step"]) == STEPS[algo]
     final = float(evals[-1]["return_mean"])
     assert final > THRESHOLD, (
         f"{algo} seed {seed} ({matmul_dtype}): final evaluation {final:.1f} (curve: "
