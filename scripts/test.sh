@@ -6,13 +6,19 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/setup.sh
 export JAX_PLATFORMS=cpu
-# JAX's compilation cache and MuJoCo's files stay out of the working directory
-export DPSAC_CACHE_DIR="${DPSAC_CACHE_DIR:-$(mktemp -d -t dpsac-cache-XXXXXX)}"
+# JAX's compilation cache and MuJoCo's files stay out of the working directory, in a temporary directory
+# removed at exit (unless the caller gave its own)
+if [ -z "${DPSAC_CACHE_DIR:-}" ]; then
+  DPSAC_CACHE_DIR="$(mktemp -d -t dpsac-cache-XXXXXX)"
+  trap 'rm -rf "$DPSAC_CACHE_DIR"' EXIT
+fi
+export DPSAC_CACHE_DIR
 echo "== ruff"; .venv/bin/ruff check src tests benchmarks scripts && .venv/bin/ruff format --check src tests benchmarks scripts
 echo "== mypy"; .venv/bin/mypy
 # the documentation site, built where it leaves nothing in the work tree: a warning or a broken link fails it
 # (not --quiet: it hides the warnings, and --strict then passes)
-echo "== docs"; NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --site-dir "$(mktemp -d -t dpsac-site-XXXXXX)"
+site="$(mktemp -d -t dpsac-site-XXXXXX)"
+echo "== docs"; NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --site-dir "$site"; rm -rf "$site"
 # two workers, each file on one of them (module fixtures are built once): the suite is compile-bound
 echo "== fast tests"; .venv/bin/python -m pytest -m "not slow" -q --durations=10 -n 2 --dist loadfile
 if [ "${1:-}" != "--fast" ]; then
