@@ -48,6 +48,11 @@ not_in_nav: |
   /parity/hopper-sac-seeds-5-9/compare-window.md
   /parity/tanh-eps/table.md
   /parity/tanh-eps/aggregate.md
+  /parity/tanh-eps/hopper/table.md
+  /parity/tanh-eps/hopper/aggregate.md
+  /parity/tanh-eps/hopper/compare.md
+  /parity/tanh-eps/walker2d/table.md
+  /parity/tanh-eps/walker2d/aggregate.md
 
 markdown_extensions:
   - admonition

@@ -145,10 +145,10 @@ class Config:
     )
     alpha_per_policy: bool = _f(False, "one temperature per policy instead of one shared", "SPEC A3")
     tanh_eps: float = _f(
-        0.0,
-        "tanh correction of the training log-density: 0 is the exact log(1 - tanh(u)^2); > 0 is log(1 - a^2 + eps), "
-        "as Stable-Baselines3 and CleanRL write it with 1e-6, which caps the charge of a saturated action",
-        "SAC v2 (exact); SB3, CleanRL",
+        1e-6,
+        "tanh correction of the training log-density: log(1 - a^2 + eps), as Stable-Baselines3 and CleanRL write it "
+        "with 1e-6, which caps the charge of a saturated action; 0 is the exact log(1 - tanh(u)^2)",
+        "SB3, CleanRL; docs/parity",
     )
     eval_policy: EvalPolicy = _f(
         "select",
