@@ -111,16 +111,23 @@ GRAD_KEYS = jax.random.split(jax.random.PRNGKey(100), B)
 GRAD_KEY = jax.random.PRNGKey(11)
 
 
-@functools.partial(jax.jit, static_argnums=6)
+@functools.partial(jax.jit, static_argnums=(6, 7))
 def masked_grad(
-    policy: nets.MLP, critic: nets.MLP, alpha: jax.Array, obs: jax.Array, key: jax.Array, m: jax.Array, k: int
+    policy: nets.MLP,
+    critic: nets.MLP,
+    alpha: jax.Array,
+    obs: jax.Array,
+    key: jax.Array,
+    m: jax.Array,
+    k: int,
+    tanh_eps: float,
 ) -> nets.MLP:
     """Independent of select/gather: member k's own sample and log-prob, counted only on the transitions where
     k was selected (m == k), averaged over the whole minibatch as the policy loss is."""
 
     def masked(p: nets.MLP) -> jax.Array:
         mean, log_std = nets.policy_dist(p, obs)
-        a, logp = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape))
+        a, logp = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape), tanh_eps)
         q = nets.q_values(critic, obs, a[k])
         per = alpha * logp[k] - jnp.min(q, axis=0)
         return jnp.sum(jnp.where(m == k, per, 0.0)) / obs.shape[0]
@@ -131,7 +138,7 @@ def masked_grad(
 def selection(agent: SACAgent, policy: nets.MLP, obs: jax.Array, key: jax.Array) -> np.ndarray:
     """The selected member per transition, recomputed from the samples with numpy's argmin/argmax."""
     mean, log_std = nets.policy_dist(policy, obs)
-    _, logp = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape))
+    _, logp = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape), agent.cfg.tanh_eps)
     lp = np.asarray(logp, np.float64)
     score = lp if agent.cfg.select == "min-logp" else -lp
     if agent.cfg.select_scope == "batch":
@@ -167,7 +174,7 @@ def test_policy_gradient_of_each_member_is_its_selected_transitions_only(rule: s
     _, grads = policy_grads(agent.cfg)(state, obs, GRAD_KEYS, key)
     alpha = jnp.exp(state.log_alpha)[0]
     for k in (0, 1):
-        g_k = masked_grad(state.policy, state.critic, alpha, obs, key, jnp.asarray(m), k)
+        g_k = masked_grad(state.policy, state.critic, alpha, obs, key, jnp.asarray(m), k, agent.cfg.tanh_eps)
         assert all_zero(member(g_k, 1 - k))
         if (m == k).any():
             assert any_nonzero(member(grads, k))
@@ -333,7 +340,7 @@ def test_two_policies_metrics_and_selection(rule: str) -> None:
     obs = make_batch(5)["obs"]
     key = jax.random.PRNGKey(8)
     mean, log_std = nets.policy_dist(new.policy, obs)
-    a_all, logp_all = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape))
+    a_all, logp_all = nets.sample_squashed(mean, log_std, jax.random.normal(key, mean.shape), agent.cfg.tanh_eps)
     lpa = np.asarray(logp_all)
     k = np.argmax(lpa, axis=0) if rule == "max-logp" else np.argmin(lpa, axis=0)
     assert set(k.tolist()) == {0, 1}

@@ -9,12 +9,12 @@ noise instead of drawing. Compared: the losses, each optimiser's first moment (A
 after one step is (1 - beta1) times the gradient: the gradients themselves, as each optimiser received
 them) and every updated parameter, the targets included.
 
-Two formula differences are known and accounted for, not hidden (docs/parity.md):
+One formula difference is known and accounted for, not hidden (docs/parity.md):
 - SB3's SAC critic loss has a factor 0.5: its loss and critic gradients are half of ours. Adam is invariant
   to that scale except through its epsilon, so SB3's critic optimiser gets epsilon / 2 here, which makes its
   step exactly ours (m / (sqrt(v) + eps) with g/2 and eps/2 equals it with g and eps).
-- SB3's tanh correction is log(1 - tanh(u)^2 + 1e-6), ours the exact form: they differ by about 1e-6
-  relative where |u| is small (as here, at initialisation), which is inside the tolerances.
+SB3's tanh correction, log(1 - tanh(u)^2 + 1e-6), is dpsac's default too (Config.tanh_eps); with
+``tanh_eps=0`` (the exact form) the two would differ by about 1e-6 relative where |u| is small, as here.
 """
 
 from __future__ import annotations
@@ -345,7 +345,7 @@ def test_settings_map_one_to_one() -> None:
             np.testing.assert_allclose(float(model.log_ent_coef.detach().exp()), 0.2, rtol=1e-6)
             assert model.ent_coef_optimizer.defaults["lr"] == 3e-4
             assert model.target_update_interval == 1
-            # the same log-std bounds; SB3's tanh correction adds 1e-6 inside its log (ours is exact)
+            # the same log-std bounds; SB3's tanh correction adds 1e-6 inside its log, as dpsac's default does
             assert (sac_policies.LOG_STD_MIN, sac_policies.LOG_STD_MAX) == (nets.LOG_STD_MIN, nets.LOG_STD_MAX)
             assert model.actor.action_dist.epsilon == 1e-6
         else:
