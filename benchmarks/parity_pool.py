@@ -10,7 +10,8 @@ only: runs of the same seed are not two samples), and each dpsac label is compar
 report's own statistics (``dpsac.report.compare.compare_values``: the difference of the means with its bootstrap
 interval, the IQMs, their ratio and the permutation p-value); ``--compare A:B ...`` compares other pairs of labels
 (for example a variant against both: ``--compare sac-tanh-eps:sb3-sac sac-tanh-eps:sac``). This is how seeds whose
-run directories are gone (only their report is left) join later ones.
+run directories are gone (only their report is left) join later ones; ``--value TASK:LABEL:SEED=RETURN`` adds a
+seed whose return is on a page only (for example ``--value Hopper-v5:sac-tanh-eps:0=390``).
 """
 
 from __future__ import annotations
@@ -67,10 +68,33 @@ def pairs(wanted: list[str] | None, labels: set[str]) -> list[tuple[str, str]]:
     return out
 
 
+def parse_value(item: str) -> tuple[tuple[str, str], int, float]:
+    """``TASK:LABEL:SEED=RETURN`` -> ((task, label), seed, return)."""
+    key, sep, ret = item.partition("=")
+    parts = key.split(":")
+    try:
+        if not sep or len(parts) != 3 or not parts[0] or not parts[1]:
+            raise ValueError
+        return (parts[0], parts[1]), int(parts[2]), float(ret)
+    except ValueError:
+        raise SystemExit(f"parity_pool: --value {item!r} is invalid: give TASK:LABEL:SEED=RETURN") from None
+
+
+def add_seeds(pooled: dict[tuple[str, str], dict[int, float]], key: tuple[str, str], by_seed: dict[int, float]) -> None:
+    """Pools ``by_seed`` into ``pooled[key]``, refusing a seed given twice (runs of one seed are not two samples)."""
+    twice = set(by_seed) & set(pooled.get(key, {}))
+    if twice:
+        raise SystemExit(f"parity_pool: {key[0]} / {key[1]} seeds {sorted(twice)} are given twice")
+    pooled.setdefault(key, {}).update(by_seed)
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("summaries", type=Path, nargs="+", help="summary.json files of dpsac report")
     p.add_argument("--compare", nargs="+", metavar="A:B", help="label pairs (default: each L against sb3-L)")
+    p.add_argument(
+        "--value", action="append", default=[], metavar="TASK:LABEL:SEED=RETURN", help="a seed's return, by hand"
+    )
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (the report's default)")
     ns = p.parse_args()
     pooled: dict[tuple[str, str], dict[int, float]] = {}
@@ -79,10 +103,10 @@ def main() -> None:
         step, values = seed_values(path)
         steps.add(step)
         for key, by_seed in values.items():
-            twice = set(by_seed) & set(pooled.get(key, {}))
-            if twice:
-                raise SystemExit(f"parity_pool: {key[0]} / {key[1]} seeds {sorted(twice)} are in two of the files")
-            pooled.setdefault(key, {}).update(by_seed)
+            add_seeds(pooled, key, by_seed)
+    for item in ns.value:
+        key, seed, ret = parse_value(item)
+        add_seeds(pooled, key, {seed: ret})
     if len(steps) != 1:
         raise SystemExit(f"parity_pool: the files read different steps ({sorted(steps)})")
     step = steps.pop()

@@ -474,4 +474,15 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
     assert unknown.returncode != 0 and unknown.stdout == "" and "'sac:td3' needs A:B of the labels" in unknown.stderr
     # the same seed in two files is one run counted twice: refused
     twice = subprocess.run([sys.executable, str(script), summaries[0], summaries[0]], capture_output=True, text=True)
-    assert twice.returncode != 0 and "seeds [0, 1, 2] are in two of the files" in twice.stderr
+    assert twice.returncode != 0 and "seeds [0, 1, 2] are given twice" in twice.stderr
+    # seeds 3-4 given by hand (--value) in place of the second report: the same Hopper-v5 row
+    by_hand = [f"Hopper-v5:{label}:{s}={v[s]}" for label, v in (("sac", a_vals), ("sb3-sac", b_vals)) for s in (3, 4)]
+    hand = subprocess.run(
+        [sys.executable, str(script), summaries[0], *(f"--value={v}" for v in by_hand)], capture_output=True, text=True
+    )
+    assert hand.returncode == 0, hand.stderr
+    assert [line for line in hand.stdout.splitlines() if "| Hopper-v5 |" in line] == [
+        line for line in out.stdout.splitlines() if "| Hopper-v5 |" in line
+    ]
+    bad = subprocess.run([sys.executable, str(script), summaries[0], "--value", "Hopper-v5:sac=3"], capture_output=True)
+    assert bad.returncode != 0 and b"--value 'Hopper-v5:sac=3' is invalid: give TASK:LABEL:SEED=RETURN" in bad.stderr
