@@ -5,7 +5,7 @@
 #   bash benchmarks/overestimation.sh [OUT]     runs under OUT (default: ~/dpsac-overestimation)
 # Rerun the same command to go on after an interruption: finished runs are skipped, the others resume from their
 # checkpoints. Settings, by environment variable:
-#   TASKS (Walker2d-v5 Hopper-v5), SEEDS (0 1 2 3 4), STEPS (100000), BIAS_EPISODES (5), WORKERS (one per core),
+#   TASKS (Walker2d-v5 Hopper-v5), SEEDS (10 11 12 13 14), STEPS (100000), BIAS_EPISODES (5), WORKERS (one per core),
 #   BUDGETS (50000 100000), DPSAC (the dpsac command, default: .venv's), RECORDS (a folder, for example
 #   docs/overestimation/runs: the records of every finished run are copied there, by benchmarks/keep_runs.py,
 #   and the report reads its runs from there, so that seeds run in earlier sessions stay in it).
@@ -13,7 +13,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-$HOME/dpsac-overestimation}
 TASKS=${TASKS:-Walker2d-v5 Hopper-v5}
-SEEDS=${SEEDS:-0 1 2 3 4}
+# seeds the parity runs (docs/parity, seeds 0-9) have not used: the study's SAC runs, at dpsac's default, are
+# then new samples of the parity comparison too, not repeats of runs already there
+SEEDS=${SEEDS:-10 11 12 13 14}
 STEPS=${STEPS:-100000}
 BIAS_EPISODES=${BIAS_EPISODES:-5}
 BUDGETS=${BUDGETS:-50000 100000}
