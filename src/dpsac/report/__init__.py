@@ -108,7 +108,11 @@ def provenance_lines(p: Mapping[str, Any]) -> list[str]:
     for s in p["sweeps"]:
         argv = s["argv"] or []
         command = " ".join(["dpsac", *argv[1:]]) if argv else "?"
-        took = "killed before it ended" if s["wall_s"] is None else f"{s['wall_s'] / 60:.1f} min wall time"
+        took = (
+            "no end recorded: still running, or killed"
+            if s["wall_s"] is None
+            else f"{s['wall_s'] / 60:.1f} min wall time"
+        )
         lines.append(f"Sweep {s['id']} ({took}): `{command}`")
     return lines
 

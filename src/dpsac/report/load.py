@@ -196,7 +196,7 @@ def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any
             sweeps[e["sweep"]]["end"] = e.get("time")
     for s in sweeps.values():
         start, end = _parse_time(s["start"]), _parse_time(s["end"])
-        s["wall_s"] = (end - start).total_seconds() if start and end else None  # None: it was killed
+        s["wall_s"] = (end - start).total_seconds() if start and end else None  # None: running, or killed
     return {
         "git_commits": sorted(commits),
         "dpsac_versions": sorted(versions),
