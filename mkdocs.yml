@@ -25,6 +25,7 @@ nav:
       - Sweeps and reports: experiments.md
       - A scaled reproduction: reproduction/README.md
       - "Measuring overestimation: the bias diagnostic": bias.md
+      - "The overestimation study": overestimation/README.md
       - "Parity with Stable-Baselines3: the audit": parity.md
       - "Parity with Stable-Baselines3: the learning curves": parity/README.md
   - Reliability: reliability.md
@@ -53,6 +54,13 @@ not_in_nav: |
   /parity/tanh-eps/hopper/compare.md
   /parity/tanh-eps/walker2d/table.md
   /parity/tanh-eps/walker2d/aggregate.md
+  /parity/newdefault/table.md
+  /parity/newdefault/aggregate.md
+  /parity/newdefault/compare.md
+  /parity/newdefault/bias.md
+  /overestimation/table.md
+  /overestimation/aggregate.md
+  /overestimation/bias.md
 
 markdown_extensions:
   - admonition
