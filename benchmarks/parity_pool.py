@@ -8,10 +8,11 @@ on every task at the step the aggregate reads (the last budget all curves reach)
 evaluation return there. The seeds of a label on a task are pooled over the files (a seed may appear in one file
 only: runs of the same seed are not two samples), and each dpsac label is compared with its SB3 one by the
 report's own statistics (``dpsac.report.compare.compare_values``: the difference of the means with its bootstrap
-interval, the IQMs, their ratio and the permutation p-value); ``--compare A:B ...`` compares other pairs of labels
-(for example a variant against both: ``--compare sac-tanh-eps:sb3-sac sac-tanh-eps:sac``). This is how seeds whose
-run directories are gone (only their report is left) join later ones; ``--value TASK:LABEL:SEED=RETURN`` adds a
-seed whose return is on a page only (for example ``--value Hopper-v5:sac-tanh-eps:0=390``).
+interval, the IQMs, their ratio with its interval and the permutation p-value); ``--compare A:B ...`` compares
+other pairs of labels (for example a variant against both: ``--compare sac-tanh-eps:sb3-sac sac-tanh-eps:sac``).
+This is how seeds whose run directories are gone (only their report is left) join later ones;
+``--value TASK:LABEL:SEED=RETURN`` adds a seed whose return is on a page only (for example
+``--value Hopper-v5:sac-tanh-eps:0=390``).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from dpsac.report.compare import compare_values
+from dpsac.report.compare import compare_values, ratio
 
 
 def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, float]]]:
@@ -113,7 +114,7 @@ def main() -> None:
     compared = pairs(ns.compare, {label for _, label in pooled})
     print(
         "| task | step | A - B | seeds | A mean ± S.D. | B mean ± S.D. | A IQM [95% CI] | B IQM [95% CI] "
-        "| A - B [95% CI] | IQM ratio | perm. p |"
+        "| A - B [95% CI] | IQM ratio [95% CI] | perm. p |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     for a, b in compared:
@@ -133,7 +134,7 @@ def main() -> None:
                 f"| {c.a_stat.mean:.0f} ± {c.a_stat.sd:.0f} | {c.b_stat.mean:.0f} ± {c.b_stat.sd:.0f} "
                 f"| {c.a_iqm[0]:.0f} [{c.a_iqm[1]:.0f}, {c.a_iqm[2]:.0f}] "
                 f"| {c.b_iqm[0]:.0f} [{c.b_iqm[1]:.0f}, {c.b_iqm[2]:.0f}] "
-                f"| {c.diff[0]:+.0f} [{c.diff[1]:+.0f}, {c.diff[2]:+.0f}] | {c.iqm_ratio:.2f} | {c.iqm_p:.2f} |"
+                f"| {c.diff[0]:+.0f} [{c.diff[1]:+.0f}, {c.diff[2]:+.0f}] | {ratio(c)} | {c.iqm_p:.2f} |"
             )
 
 

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from dpsac.cli import main
-from dpsac.report.compare import PERMUTATIONS, iqm_permutation_p
+from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutation_p
 from dpsac.report.load import load_runs
 from dpsac.report.stats import make_groups
 
@@ -243,6 +243,8 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     assert c["a_stat"]["sd"] == pytest.approx(353.5533906)
     assert c["a_iqm"]["point"] == pytest.approx(300.0) and c["b_iqm"]["point"] == pytest.approx(296.6666667)
     assert c["iqm_ratio"] == pytest.approx(300.0 / 296.6666667)
+    r = c["iqm_ratio_ci"]  # a ratio of two IQMs of resamples: bounded by the extremes' ratios, around the point
+    assert min(a_vals) / max(b_vals) <= r["low"] < c["iqm_ratio"] < r["high"] <= max(a_vals) / min(b_vals)
     assert c["iqm_permutation_p"] == pytest.approx(iqm_permutation_p(np.array(a_vals), np.array(b_vals), RNG))
     d = c["mean_difference"]
     assert d["point"] == pytest.approx(100.0) and d["low"] < 0 < d["high"]
@@ -253,7 +255,25 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     assert f["mean_difference"]["low"] > 0 and f["verdict"] == "far ahead"
     text = (out / "compare.md").read_text()
     assert "| Hopper-v5 | 100k | SAC | SB3 SAC | 400 ± 354 (n=5) | 300 ± 155 (n=5) |" in text
+    assert f"| {c['iqm_ratio']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" in text
     assert "no difference shown" in text and "far ahead" in text
+
+
+def test_iqm_ratio_interval_is_the_ratio_of_the_resampled_iqms() -> None:
+    """The IQM ratio's interval: the 2.5% and 97.5% quantiles of IQM(A*) / IQM(B*) over the same resamples that
+    give the IQMs' own intervals (A's seeds drawn first, then B's), by hand with the same generator."""
+    xa, xb = (
+        np.array([300.0, 340.0, 390.0, 460.0, 530.0, 630.0, 3070.0]),
+        np.array([320.0, 650.0, 680.0, 990.0, 2230.0]),
+    )
+    c = compare_values("Hopper-v5", "a", "b", 100_000, (100_000, xa), (100_000, xb), 400, np.random.default_rng(3),
+                       np.random.default_rng(4))  # fmt: skip
+    rng = np.random.default_rng(3)
+    ra, rb = xa[rng.integers(0, 7, size=(400, 7))], xb[rng.integers(0, 5, size=(400, 5))]
+    lo, hi = np.quantile(iqm(ra) / iqm(rb), [0.025, 0.975])
+    assert c.iqm_ratio_ci == pytest.approx((lo, hi)) and c.iqm_ratio == pytest.approx(iqm(xa) / iqm(xb))
+    assert c.a_iqm[1:] == pytest.approx(tuple(np.quantile(iqm(ra), [0.025, 0.975])))  # the same resamples
+    assert c.to_dict()["iqm_ratio_ci"] == {"low": c.iqm_ratio_ci[0], "high": c.iqm_ratio_ci[1]}
 
 
 RNG = np.random.default_rng(0)
@@ -460,7 +480,8 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
             f"{c['b_iqm']['point']:.0f} ["
         )
         assert cells[9].startswith(f"{c['mean_difference']['point']:+.0f} [")
-        assert cells[10] == f"{c['iqm_ratio']:.2f}" and cells[11] == f"{c['iqm_permutation_p']:.2f}"
+        assert cells[10].startswith(f"{c['iqm_ratio']:.2f} [")  # its interval: parity_pool's own resamples
+        assert cells[11] == f"{c['iqm_permutation_p']:.2f}"
 
     def pool(*extra: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run([sys.executable, str(script), *summaries, *extra], capture_output=True, text=True)

@@ -316,8 +316,8 @@ def _add_report_parser(sub: Any) -> None:
         default=[],
         metavar="A:B",
         help="label pairs to compare on each task at each budget, into compare.md: means, IQMs, the difference "
-        "A - B with its 95%% stratified-bootstrap interval, IQM(A) / IQM(B) and the permutation p-value of "
-        "IQM(A) - IQM(B); e.g. sac:sb3-sac dpsac:sac",
+        "A - B with its 95%% stratified-bootstrap interval, IQM(A) / IQM(B) with its interval and the permutation "
+        "p-value of IQM(A) - IQM(B); e.g. sac:sb3-sac dpsac:sac",
     )
     rp.add_argument(
         "--compare-window",

@@ -2,7 +2,8 @@
 
 For each pair (A, B), task and budget: each label's mean ± S.D. and IQM across seeds, the difference of the
 means A - B with its 95% stratified-bootstrap interval (the seeds of A and of B resampled apart, each label a
-stratum), and the ratio of the IQMs. Where the interval contains 0 the verdict is "no difference shown".
+stratum), and the ratio of the IQMs with its interval from the same resamples. Where the interval of the
+difference contains 0 the verdict is "no difference shown".
 Used for parity (dpsac's sac against sb3-sac) and for any two algorithms (dpsac against sac).
 """
 
@@ -93,6 +94,7 @@ class Comparison:
     b_iqm: tuple[float, float, float]
     diff: tuple[float, float, float]  # mean(A) - mean(B), CI low, CI high
     iqm_ratio: float  # IQM(A) / IQM(B)
+    iqm_ratio_ci: tuple[float, float]  # its percentile bootstrap interval, from the resamples of the IQMs' intervals
     iqm_p: float  # two-sided permutation p-value of IQM(A) - IQM(B) (iqm_permutation_p)
     window: int = 0  # each seed's score: the mean of its evaluations in (step - window, step]; 0: the one at step
 
@@ -123,6 +125,7 @@ class Comparison:
             "b_iqm": ci(self.b_iqm),
             "mean_difference": ci(self.diff),
             "iqm_ratio": self.iqm_ratio,
+            "iqm_ratio_ci": {"low": self.iqm_ratio_ci[0], "high": self.iqm_ratio_ci[1]},
             "iqm_permutation_p": self.iqm_p,
             "window": self.window,
             "verdict": self.verdict,
@@ -149,12 +152,16 @@ def compare_values(
 ) -> Comparison:
     """A against B from each seed's score (``at_a``, ``at_b``: the step read and the [seeds] values): the means,
     the IQMs with their percentile bootstrap intervals (the seeds of each label resampled apart), the difference
-    of the means with its interval, the IQM ratio and the permutation p-value of the IQM difference."""
+    of the means with its interval, the IQM ratio with its interval (the same resamples: IQM(A*) / IQM(B*)) and
+    the permutation p-value of the IQM difference."""
     (step_a, xa), (step_b, xb) = at_a, at_b
     ra = xa[rng.integers(0, len(xa), size=(reps, len(xa)))]  # [reps, seeds of A]
     rb = xb[rng.integers(0, len(xb), size=(reps, len(xb)))]
     d = ra.mean(axis=1) - rb.mean(axis=1)
     ia, ib = float(iqm(xa)), float(iqm(xb))
+    rra, rrb = iqm(ra), iqm(rb)
+    with np.errstate(divide="ignore", invalid="ignore"):  # a resample whose IQM(B) is 0 gives inf: kept, it is one
+        ratios = rra / rrb
     return Comparison(
         env=env,
         a=a,
@@ -163,10 +170,11 @@ def compare_values(
         budget=budget,
         a_stat=Stat.of(xa, step_a),
         b_stat=Stat.of(xb, step_b),
-        a_iqm=(ia, *_interval(iqm(ra))),
-        b_iqm=(ib, *_interval(iqm(rb))),
+        a_iqm=(ia, *_interval(rra)),
+        b_iqm=(ib, *_interval(rrb)),
         diff=(float(xa.mean() - xb.mean()), *_interval(d)),
         iqm_ratio=ia / ib if ib != 0 else math.nan,
+        iqm_ratio_ci=_interval(ratios),
         iqm_p=iqm_permutation_p(xa, xb, perm_rng),
         window=window,
     )
@@ -218,6 +226,11 @@ def _ci(t: tuple[float, float, float]) -> str:
     return f"{t[0]:.0f} [{t[1]:.0f}, {t[2]:.0f}]"
 
 
+def ratio(c: Comparison) -> str:
+    """The IQM ratio with its interval, as compare.md and benchmarks/parity_pool.py print it."""
+    return f"{c.iqm_ratio:.2f} [{c.iqm_ratio_ci[0]:.2f}, {c.iqm_ratio_ci[1]:.2f}]"
+
+
 def compare_markdown(
     comparisons: Sequence[Comparison], notes: Sequence[str], header: Sequence[str], window: int = 0
 ) -> str:
@@ -231,19 +244,20 @@ def compare_markdown(
     lines += [
         "For each task and budget: each label's mean ± S.D. across seeds and its IQM (interquartile mean) with a "
         f"{LEVEL:.0%} bootstrap interval; the difference of the means A - B with its {LEVEL:.0%} stratified-"
-        "bootstrap interval (the seeds of A and of B resampled apart); IQM(A) / IQM(B); and p, the two-sided "
+        "bootstrap interval (the seeds of A and of B resampled apart); IQM(A) / IQM(B) with its interval (the same "
+        "resamples); and p, the two-sided "
         "permutation p-value of IQM(A) - IQM(B) (the share of the ways to relabel the pooled seeds as A and B "
         f"whose IQM difference is at least as large: all of them, or {PERMUTATIONS:,} at random where there are "
         "more). Where the interval of the difference contains 0, no difference is shown.",
         "",
         "| task | step | A | B | A: mean ± S.D. | B: mean ± S.D. | A: IQM [95% CI] | B: IQM [95% CI] "
-        "| A - B [95% CI] | IQM A / B | p | verdict |",
+        "| A - B [95% CI] | IQM A / B [95% CI] | p | verdict |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for c in comparisons:
         lines.append(
             f"| {c.env} | {fmt_steps(c.step)} | {display(c.a)} | {display(c.b)} | {_ms(c.a_stat)} | {_ms(c.b_stat)} "
-            f"| {_ci(c.a_iqm)} | {_ci(c.b_iqm)} | {_ci(c.diff)} | {c.iqm_ratio:.2f} | {c.iqm_p:.2f} | {c.verdict} |"
+            f"| {_ci(c.a_iqm)} | {_ci(c.b_iqm)} | {_ci(c.diff)} | {ratio(c)} | {c.iqm_p:.2f} | {c.verdict} |"
         )
     if notes:
         lines += ["", "Notes:", "", *(f"- {n}" for n in notes)]
