@@ -12,7 +12,8 @@ interval, the IQMs, their ratio with its interval and the permutation p-value); 
 other pairs of labels (for example a variant against both: ``--compare sac-tanh-eps:sb3-sac sac-tanh-eps:sac``).
 This is how seeds whose run directories are gone (only their report is left) join later ones;
 ``--value TASK:LABEL:SEED=RETURN`` adds a seed whose return is on a page only (for example
-``--value Hopper-v5:sac-tanh-eps:0=390``).
+``--value Hopper-v5:sac-tanh-eps:0=390``). ``--step N`` reads each seed's evaluation at step N from the reports'
+per-seed curves (``groups``) instead of the aggregate's last budget: an earlier budget, such as 50k, pools too.
 """
 
 from __future__ import annotations
@@ -45,6 +46,27 @@ def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, flo
             returns = norm["random"] + scores[:, j] * (norm["reference"] - norm["random"])
             out[(task, label)] = dict(zip((int(s) for s in entry["seeds"]), returns.tolist(), strict=True))
     return steps.pop(), out
+
+
+def curve_values(summary: Path, step: int) -> dict[tuple[str, str], dict[int, float]]:
+    """{(task, label): {seed: mean evaluation return at ``step``}} from one summary.json's per-seed curves."""
+    try:
+        groups = json.loads(summary.read_text()).get("groups") or []
+    except (OSError, ValueError, AttributeError) as e:
+        raise SystemExit(f"parity_pool: {summary} cannot be read as a report's summary.json ({e})") from None
+    out: dict[tuple[str, str], dict[int, float]] = {}
+    for g in groups:
+        curve = g.get("curve") or {}
+        steps = curve.get("steps") or []
+        if step not in steps:
+            have = f"{steps[0]}-{steps[-1]}" if steps else "none"
+            raise SystemExit(f"parity_pool: {summary}: {g['env']} / {g['label']} has no evaluation at --step {step} "
+                             f"(its curve's steps: {have})")  # fmt: skip
+        i = steps.index(step)
+        out[(g["env"], g["label"])] = {int(s): float(v[i]) for s, v in curve["per_seed"].items()}
+    if not out:
+        raise SystemExit(f"parity_pool: {summary} has no per-seed curves (made by dpsac report)")
+    return out
 
 
 def span(seeds: dict[int, float]) -> str:
@@ -97,11 +119,12 @@ def main() -> None:
         "--value", action="append", default=[], metavar="TASK:LABEL:SEED=RETURN", help="a seed's return, by hand"
     )
     p.add_argument("--reps", type=int, default=2000, help="bootstrap resamples (the report's default)")
+    p.add_argument("--step", type=int, help="read each seed at this step of its curve (default: the last budget)")
     ns = p.parse_args()
     pooled: dict[tuple[str, str], dict[int, float]] = {}
     steps = set()
     for path in ns.summaries:
-        step, values = seed_values(path)
+        step, values = (ns.step, curve_values(path, ns.step)) if ns.step else seed_values(path)
         steps.add(step)
         for key, by_seed in values.items():
             add_seeds(pooled, key, by_seed)

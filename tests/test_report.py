@@ -460,8 +460,8 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
         for seed in seeds:
             for env, scale in (("Hopper-v5", 1.0), ("Walker2d-v5", 2.0)):
                 a, b = scale * a_vals[seed], scale * b_vals[seed]
-                write_run(tmp_path / name, env, "sac", seed, [(50_000, 0.0), (100_000, a)], total=100_000)
-                write_run(tmp_path / name, env, "sb3-sac", seed, [(50_000, 0.0), (100_000, b)], total=100_000)
+                write_run(tmp_path / name, env, "sac", seed, [(50_000, a / 2), (100_000, a)], total=100_000)
+                write_run(tmp_path / name, env, "sb3-sac", seed, [(50_000, b / 3), (100_000, b)], total=100_000)
         args = ["report", str(tmp_path / name), "--out", str(tmp_path / f"{name}-report"), "--budgets", "100000"]
         assert main([*args, "--compare", "sac:sb3-sac", "--bootstrap-reps", "200"]) == 0
     script = Path(__file__).parents[1] / "benchmarks" / "parity_pool.py"
@@ -505,5 +505,14 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
     assert [line for line in hand.stdout.splitlines() if "| Hopper-v5 |" in line] == [
         line for line in out.stdout.splitlines() if "| Hopper-v5 |" in line
     ]
+    # --step: each seed read at 50k from the per-seed curves, though the reports' budget was 100k only
+    early = pool("--step", "50000")
+    assert early.returncode == 0, early.stderr
+    row = next(line for line in early.stdout.splitlines() if "| Hopper-v5 | 50k | sac - sb3-sac |" in line)
+    half, third = np.array(a_vals) / 2, np.array(b_vals) / 3
+    cells = [cell.strip() for cell in row.split("|")]
+    assert cells[5] == f"{half.mean():.0f} ± {half.std(ddof=1):.0f}" and cells[6].startswith(f"{third.mean():.0f} ±")
+    missing = pool("--step", "60000")
+    assert missing.returncode != 0 and "has no evaluation at --step 60000" in missing.stderr
     bad = subprocess.run([sys.executable, str(script), summaries[0], "--value", "Hopper-v5:sac=3"], capture_output=True)
     assert bad.returncode != 0 and b"--value 'Hopper-v5:sac=3' is invalid: give TASK:LABEL:SEED=RETURN" in bad.stderr
