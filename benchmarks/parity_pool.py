@@ -21,18 +21,24 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from dpsac.report.compare import compare_values, ratio
 
 
-def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, float]]]:
-    """(the step read, {(task, label): {seed: mean evaluation return}}) from one summary.json's aggregate."""
+def section(summary: Path, key: str) -> Any:
+    """One top-level section of a report's summary.json (None where it has none), or a one-line exit."""
     try:
-        agg = json.loads(summary.read_text()).get("aggregate") or {}
+        return json.loads(summary.read_text()).get(key)
     except (OSError, ValueError, AttributeError) as e:
         raise SystemExit(f"parity_pool: {summary} cannot be read as a report's summary.json ({e})") from None
+
+
+def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, float]]]:
+    """(the step read, {(task, label): {seed: mean evaluation return}}) from one summary.json's aggregate."""
+    agg = section(summary, "aggregate") or {}
     if not agg.get("labels"):
         raise SystemExit(f"parity_pool: {summary} has no aggregate section (made by dpsac report)")
     steps = set(agg["steps"].values())
@@ -50,14 +56,12 @@ def seed_values(summary: Path) -> tuple[int, dict[tuple[str, str], dict[int, flo
 
 def curve_values(summary: Path, step: int) -> dict[tuple[str, str], dict[int, float]]:
     """{(task, label): {seed: mean evaluation return at ``step``}} from one summary.json's per-seed curves."""
-    try:
-        groups = json.loads(summary.read_text()).get("groups") or []
-    except (OSError, ValueError, AttributeError) as e:
-        raise SystemExit(f"parity_pool: {summary} cannot be read as a report's summary.json ({e})") from None
     out: dict[tuple[str, str], dict[int, float]] = {}
-    for g in groups:
+    for g in section(summary, "groups") or []:
         curve = g.get("curve") or {}
         steps = curve.get("steps") or []
+        if "per_seed" not in curve:
+            raise SystemExit(f"parity_pool: {summary}: {g['env']} / {g['label']} has no per-seed curve")
         if step not in steps:
             have = f"{steps[0]}-{steps[-1]}" if steps else "none"
             raise SystemExit(f"parity_pool: {summary}: {g['env']} / {g['label']} has no evaluation at --step {step} "
@@ -124,7 +128,7 @@ def main() -> None:
     pooled: dict[tuple[str, str], dict[int, float]] = {}
     steps = set()
     for path in ns.summaries:
-        step, values = (ns.step, curve_values(path, ns.step)) if ns.step else seed_values(path)
+        step, values = seed_values(path) if ns.step is None else (ns.step, curve_values(path, ns.step))
         steps.add(step)
         for key, by_seed in values.items():
             add_seeds(pooled, key, by_seed)
