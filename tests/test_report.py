@@ -393,6 +393,50 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
     assert "| Walker2d-v5 | SAC | 100k | 3 | 200.00 ± 50.00 | 200.00 ± 0.00 | 0.00 ± 50.00 [" in text
 
 
+def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(tmp_path: Path) -> None:
+    """--compare on the diagnostic: each field's mean(A) - mean(B) against the figure by hand, its interval
+    within the bounds the seeds allow, in bias.md and summary.json; a label without the diagnostic is a note."""
+    root = tmp_path / "runs"
+    k = 50_000
+    bias_at_100k = {"sac": [-50.0, 0.0, 50.0], "dpsac": [-90.0, -80.0, -85.0]}
+
+    def returns(label: str, seed: int) -> list[tuple[int, float]]:
+        return [(k, 10.0 + seed), (2 * k, 20.0 + 7.0 * seed + (5.0 if label == "dpsac" else 0.0))]
+
+    for label, per_seed in bias_at_100k.items():
+        for seed, b in enumerate(per_seed):
+            rows = [bias_row(100.0, 100.0, 10.0), bias_row(200.0 + b, 200.0, 20.0)]
+            write_run(root, "Walker2d-v5", label, seed, returns(label, seed), total=2 * k, bias=rows)
+    write_run(root, "Walker2d-v5", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
+    out = tmp_path / "report"
+    args = ["--budgets", "100000", "--bootstrap-reps", "500", "--compare", "dpsac:sac", "td3:sac"]
+    assert main(["report", str(root), "--out", str(out), *args]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    (c,) = summary["bias_comparisons"]
+    assert (c["env"], c["a"], c["b"], c["step"], c["seeds"]) == ("Walker2d-v5", "dpsac", "sac", 2 * k, [3, 3])
+    d = c["mean_difference"]["bias"]
+    assert d["point"] == pytest.approx(-85.0)  # -85 against 0
+    # every resampled mean of dpsac lies in [-90, -80] and of sac in [-50, 50]: the interval within [-140, -30]
+    assert -140.0 <= d["low"] <= d["point"] <= d["high"] <= -30.0
+    assert c["mean_difference"]["bias_norm"]["point"] == pytest.approx(-85.0 / 200.0)
+    assert c["mean_difference"]["bias_return"] == {"point": 0.0, "low": 0.0, "high": 0.0}  # the same realised
+    assert any("td3 recorded no bias diagnostic" in n for n in summary["bias_compare_notes"])
+    text = (out / "bias.md").read_text()
+    assert "## Comparisons" in text and f"| Walker2d-v5 | 100k | DP-SAC | SAC | 3 v 3 | {-85.0:+.2f} [" in text
+    assert main(["report", str(root), "--out", str(tmp_path / "plain"), *args[:4]]) == 0  # no --compare: no section
+    assert "## Comparisons" not in (tmp_path / "plain" / "bias.md").read_text()
+    # the same returns without the diagnostic: its comparisons' draws moved no interval of the returns
+    bare = tmp_path / "bare"
+    for label, per_seed in bias_at_100k.items():
+        for seed in range(len(per_seed)):
+            write_run(bare, "Walker2d-v5", label, seed, returns(label, seed), total=2 * k)
+    assert main(["report", str(bare), "--out", str(tmp_path / "bare-report"), *args]) == 0
+    plain = json.loads((tmp_path / "bare-report" / "summary.json").read_text())
+    assert plain["bias_comparisons"] == [] and plain["comparisons"][0]["a"] == "dpsac"
+    assert plain["comparisons"][0]["mean_difference"] == summary["comparisons"][0]["mean_difference"]
+    assert plain["comparisons"][0]["mean_difference"]["low"] < plain["comparisons"][0]["mean_difference"]["high"]
+
+
 def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path, tmp_path: Path) -> None:
     """benchmarks/keep_runs.py: the records of finished runs only, no checkpoint, and the events once each."""
     (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "checkpoint").mkdir()

@@ -9,7 +9,8 @@ can be made anywhere the run directories are. It writes:
                                 performance profiles, on normalised scores
   compare.md                    with --compare A:B: A against B on each task at each budget (report/compare.py)
   bias.md, bias.png/.pdf        with runs of --bias-episodes: the critics' estimate against the realised return
-                                through training and at each budget (report/bias.py); its budgets in table.md too
+                                through training and at each budget (report/bias.py); its budgets in table.md too;
+                                with --compare A:B, each field's A - B with its interval
   summary.json                  every number of the tables and curves, for other tools
 
 Unfinished, missing or unequal runs are never averaged silently: each is listed in the notes of table.md.
@@ -27,7 +28,7 @@ from typing import Any
 
 from dpsac.config import ConfigError
 from dpsac.report.aggregate import aggregate
-from dpsac.report.bias import bias_groups, bias_markdown, bias_sections, bias_summary, plot_bias
+from dpsac.report.bias import bias_compare, bias_groups, bias_markdown, bias_sections, bias_summary, plot_bias
 from dpsac.report.compare import compare, compare_markdown
 from dpsac.report.figures import colours, plot_aggregate, plot_curves
 from dpsac.report.load import RunData, load_runs, read_provenance
@@ -246,10 +247,18 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     (out / "aggregate.md").write_text(aggregate_markdown(agg, agg_notes, header))
     files += ["table.md", "table.tex", "aggregate.md"]
     biases: dict[tuple[str, str], dict[str, Any]] = {}
+    bias_comparisons, bias_compare_notes = bias_compare(
+        bgroups, options.compare, options.budgets, options.reps, options.seed
+    )
     if bgroups:
         biases = {(bg.env, bg.label): bias_summary(bg, options.budgets, options.reps, options.seed) for bg in bgroups}
         (out / "bias.md").write_text(
-            bias_markdown([(bg, biases[(bg.env, bg.label)]) for bg in bgroups], bias_notes, header)
+            bias_markdown(
+                [(bg, biases[(bg.env, bg.label)]) for bg in bgroups],
+                bias_notes,
+                header,
+                (bias_comparisons, bias_compare_notes) if options.compare else None,
+            )
         )
         files += ["bias.md", *(p.name for p in plot_bias(bgroups, out / "bias", colours(labels)))]
     comparisons, compare_notes = compare(
@@ -286,6 +295,8 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             "aggregate_notes": agg_notes,
             "comparisons": [c.to_dict() for c in comparisons],
             "compare_notes": compare_notes,
+            "bias_comparisons": [c.to_dict() for c in bias_comparisons],
+            "bias_compare_notes": bias_compare_notes,
             "files": [*files, "summary.json"],
         }
     )

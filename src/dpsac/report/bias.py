@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from dpsac.report.compare import LEVEL, MIN_SEEDS, mean_difference
 from dpsac.report.stats import Group, Stat, bootstrap_band, display, fmt_steps
 from dpsac.report.tables import Section
 
@@ -133,6 +134,85 @@ def bias_summary(bg: BiasGroup, budgets: Sequence[int], reps: int, seed: int) ->
     }
 
 
+@dataclass(frozen=True)
+class BiasComparison:
+    """A against B on one task at one budget: mean(A) - mean(B) of each diagnostic field with its 95%
+    stratified-bootstrap interval, over the seeds of each with a finite value (None: under MIN_SEEDS of one)."""
+
+    env: str
+    a: str
+    b: str
+    budget: int
+    step: int  # the evaluation step read (the earlier of the two labels' last at or before the budget)
+    seeds: tuple[int, int]  # how many seeds of A and of B the bias itself is over
+    diff: dict[str, tuple[float, float, float] | None]  # field -> (point, CI low, CI high)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "env": self.env,
+            "a": self.a,
+            "b": self.b,
+            "budget": self.budget,
+            "step": self.step,
+            "seeds": list(self.seeds),
+            "mean_difference": {
+                f: None if d is None else {"point": d[0], "low": d[1], "high": d[2]} for f, d in self.diff.items()
+            },
+        }
+
+
+def bias_compare(
+    bgroups: Sequence[BiasGroup], pairs: Sequence[tuple[str, str]], budgets: Sequence[int], reps: int, seed: int
+) -> tuple[list[BiasComparison], list[str]]:
+    """The report's ``--compare`` pairs on the diagnostic: every task where both labels recorded it, at every
+    budget both reached; and notes on the rest. Its generator is its own, so that no return interval moves."""
+    by_key = {(bg.env, bg.label): bg for bg in bgroups}
+    rng = np.random.default_rng([seed, 2])
+    out, notes = [], []
+    for a, b in pairs:
+        for env in sorted({env for env, label in by_key if label in (a, b)}):
+            ga, gb = by_key.get((env, a)), by_key.get((env, b))
+            if ga is None or gb is None:
+                notes.append(f"bias {a}:{b} on {env}: {a if ga is None else b} recorded no bias diagnostic")
+                continue
+            for budget in budgets:
+                ra, rb = ga.at_budget(budget), gb.at_budget(budget)
+                if ra is None or rb is None:
+                    notes.append(f"bias {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
+                    continue
+                diff: dict[str, tuple[float, float, float] | None] = {}
+                for f in FIELDS:
+                    xa, xb = ra[1][f][np.isfinite(ra[1][f])], rb[1][f][np.isfinite(rb[1][f])]
+                    diff[f] = None if min(len(xa), len(xb)) < MIN_SEEDS else mean_difference(xa, xb, reps, rng)
+                counts = (int(np.isfinite(ra[1]["bias"]).sum()), int(np.isfinite(rb[1]["bias"]).sum()))
+                out.append(BiasComparison(env, a, b, budget, min(ra[0], rb[0]), counts, diff))
+    return out, notes
+
+
+def _compare_markdown(comparisons: Sequence[BiasComparison], notes: Sequence[str]) -> list[str]:
+    lines = [
+        "## Comparisons",
+        "",
+        f"Each `--compare` pair A:B: mean(A) - mean(B) of each field with its {LEVEL:.0%} stratified-bootstrap "
+        "interval (the seeds of A and of B resampled apart). A bias difference below 0 is A's critics "
+        "overestimating less (or underestimating more) than B's; where an interval contains 0, no difference is "
+        "shown.",
+        "",
+        "| task | step | A | B | seeds | " + " | ".join(FIELDS[f] for f in FIELDS) + " |",
+        "|---|---|---|---|---|" + "---|" * len(FIELDS),
+    ]
+    for c in comparisons:
+        cells = ["-" if d is None else f"{d[0]:+.2f} [{d[1]:+.2f}, {d[2]:+.2f}]" for d in c.diff.values()]
+        lines.append(
+            f"| {c.env} | {fmt_steps(c.step)} | {display(c.a)} | {display(c.b)} | {c.seeds[0]} v {c.seeds[1]} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    if notes:
+        lines += ["", "Notes:", "", *(f"- {n}" for n in notes)]
+    return [*lines, ""]
+
+
 def _cell(s: dict[str, Any], ci: bool) -> str:
     if s["mean"] is None:
         return "-"
@@ -143,10 +223,13 @@ def _cell(s: dict[str, Any], ci: bool) -> str:
 
 
 def bias_markdown(
-    summaries: Sequence[tuple[BiasGroup, dict[str, Any]]], notes: Sequence[str], header: Sequence[str]
+    summaries: Sequence[tuple[BiasGroup, dict[str, Any]]],
+    notes: Sequence[str],
+    header: Sequence[str],
+    comparisons: tuple[Sequence[BiasComparison], Sequence[str]] | None = None,
 ) -> str:
     """bias.md: per task, label and budget, every field as mean ± S.D. across seeds, the bias and the normalised
-    bias with the 95% bootstrap interval of their mean."""
+    bias with the 95% bootstrap interval of their mean; with ``comparisons`` (``bias_compare``), their section."""
     lines = ["# Estimation bias: the critics' estimate against the realised return", ""]
     lines += [x for line in header for x in (line, "")]
     lines += [
@@ -179,6 +262,8 @@ def bias_markdown(
                 + " |"
             )
     lines.append("")
+    if comparisons is not None:
+        lines += ["", *_compare_markdown(*comparisons)]
     return "\n".join(lines)
 
 

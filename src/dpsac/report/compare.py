@@ -138,6 +138,17 @@ def _interval(samples: np.ndarray) -> tuple[float, float]:
     return float(lo), float(hi)
 
 
+def resample(x: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
+    """``reps`` bootstrap resamples of one label's seeds, [reps, seeds]: a stratum of the stratified bootstrap."""
+    return x[rng.integers(0, len(x), size=(reps, len(x)))]
+
+
+def mean_difference(xa: np.ndarray, xb: np.ndarray, reps: int, rng: np.random.Generator) -> tuple[float, float, float]:
+    """mean(A) - mean(B) with its 95% stratified-bootstrap interval (the seeds of A and of B resampled apart)."""
+    d = resample(xa, reps, rng).mean(axis=1) - resample(xb, reps, rng).mean(axis=1)
+    return float(xa.mean() - xb.mean()), *_interval(d)
+
+
 def compare_values(
     env: str,
     a: str,
@@ -155,8 +166,7 @@ def compare_values(
     of the means with its interval, the IQM ratio with its interval (the same resamples: IQM(A*) / IQM(B*)) and
     the permutation p-value of the IQM difference."""
     (step_a, xa), (step_b, xb) = at_a, at_b
-    ra = xa[rng.integers(0, len(xa), size=(reps, len(xa)))]  # [reps, seeds of A]
-    rb = xb[rng.integers(0, len(xb), size=(reps, len(xb)))]
+    ra, rb = resample(xa, reps, rng), resample(xb, reps, rng)  # [reps, seeds of A], [reps, seeds of B]
     d = ra.mean(axis=1) - rb.mean(axis=1)
     ia, ib = float(iqm(xa)), float(iqm(xb))
     rra, rrb = iqm(ra), iqm(rb)
