@@ -10,13 +10,13 @@ and the realised return on one panel, the normalised bias below.
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dpsac.report.compare import LEVEL, MIN_SEEDS, mean_difference
+from dpsac.report.compare import LEVEL, MIN_SEEDS, mean_difference, point_interval
 from dpsac.report.stats import Group, Stat, bootstrap_band, display, fmt_steps
 from dpsac.report.tables import Section
 
@@ -148,17 +148,10 @@ class BiasComparison:
     diff: dict[str, tuple[float, float, float] | None]  # field -> (point, CI low, CI high)
 
     def to_dict(self) -> dict[str, Any]:
-        return {
-            "env": self.env,
-            "a": self.a,
-            "b": self.b,
-            "budget": self.budget,
-            "step": self.step,
-            "seeds": list(self.seeds),
-            "mean_difference": {
-                f: None if d is None else {"point": d[0], "low": d[1], "high": d[2]} for f, d in self.diff.items()
-            },
-        }
+        out = asdict(self)
+        del out["diff"]
+        out["mean_difference"] = {f: None if d is None else point_interval(d) for f, d in self.diff.items()}
+        return out
 
 
 def bias_compare(

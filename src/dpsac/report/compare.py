@@ -81,6 +81,11 @@ def parse_pairs(items: Sequence[str]) -> list[tuple[str, str]]:
     return pairs
 
 
+def point_interval(t: tuple[float, float, float]) -> dict[str, float]:
+    """(point, CI low, CI high) as summary.json writes it."""
+    return {"point": t[0], "low": t[1], "high": t[2]}
+
+
 @dataclass(frozen=True)
 class Comparison:
     env: str
@@ -110,9 +115,7 @@ class Comparison:
         return "no difference shown"
 
     def to_dict(self) -> dict[str, Any]:
-        def ci(t: tuple[float, float, float]) -> dict[str, float]:
-            return {"point": t[0], "low": t[1], "high": t[2]}
-
+        ci = point_interval
         return {
             "env": self.env,
             "a": self.a,
