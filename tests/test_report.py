@@ -423,6 +423,11 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
     assert any("td3 recorded no bias diagnostic" in n for n in summary["bias_compare_notes"])
     text = (out / "bias.md").read_text()
     assert "## Comparisons" in text and f"| Walker2d-v5 | 100k | DP-SAC | SAC | 3 v 3 | {-85.0:+.2f} [" in text
+    # --compare-window: each seed's mean over its evaluations in the window, both here (bias 0, then its own)
+    assert main(["report", str(root), "--out", str(tmp_path / "w"), *args, "--compare-window", "100000"]) == 0
+    (w,) = json.loads((tmp_path / "w" / "summary.json").read_text())["bias_comparisons"]
+    assert w["mean_difference"]["bias"]["point"] == pytest.approx(-85.0 / 2)
+    assert "(`--compare-window`)" in (tmp_path / "w" / "bias.md").read_text()
     assert main(["report", str(root), "--out", str(tmp_path / "plain"), *args[:4]]) == 0  # no --compare: no section
     assert "## Comparisons" not in (tmp_path / "plain" / "bias.md").read_text()
     # the same returns without the diagnostic: its comparisons' draws moved no interval of the returns

@@ -248,7 +248,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     files += ["table.md", "table.tex", "aggregate.md"]
     biases: dict[tuple[str, str], dict[str, Any]] = {}
     bias_comparisons, bias_compare_notes = bias_compare(
-        bgroups, options.compare, options.budgets, options.reps, options.seed
+        bgroups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
     )
     if bgroups:
         biases = {(bg.env, bg.label): bias_summary(bg, options.budgets, options.reps, options.seed) for bg in bgroups}
@@ -258,6 +258,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
                 bias_notes,
                 header,
                 (bias_comparisons, bias_compare_notes) if options.compare else None,
+                options.compare_window,
             )
         )
         files += ["bias.md", *(p.name for p in plot_bias(bgroups, out / "bias", colours(labels)))]

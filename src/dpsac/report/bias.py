@@ -9,6 +9,7 @@ and the realised return on one panel, the normalised bias below.
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -41,12 +42,20 @@ class BiasGroup:
     steps: np.ndarray  # [T]
     values: dict[str, np.ndarray]  # field -> [seeds, T]
 
-    def at_budget(self, budget: int) -> tuple[int, dict[str, np.ndarray]] | None:
-        """(step, field -> [seeds]) at the last evaluation at or before ``budget``, where the curve reaches it."""
+    def at_budget(self, budget: int, window: int = 0) -> tuple[int, dict[str, np.ndarray]] | None:
+        """(step, field -> [seeds]) at the last evaluation at or before ``budget``, where the curve reaches it;
+        with ``window`` > 0, each seed's value the mean of its evaluations in (step - window, step] (as the
+        returns' ``--compare-window``), NaN where it has none there."""
         if self.steps[-1] < budget:
             return None
         i = int(np.searchsorted(self.steps, budget, side="right")) - 1
-        return None if i < 0 else (int(self.steps[i]), {f: v[:, i] for f, v in self.values.items()})
+        if i < 0:
+            return None
+        step = int(self.steps[i])
+        inside = (self.steps > step - window) & (self.steps <= step) if window else self.steps == step
+        with warnings.catch_warnings():  # a seed with no counted steps in the window: NaN, left out downstream
+            warnings.simplefilter("ignore", RuntimeWarning)
+            return step, {f: np.nanmean(v[:, inside], axis=1) for f, v in self.values.items()}
 
 
 def bias_groups(groups: Sequence[Group]) -> tuple[list[BiasGroup], list[str]]:
@@ -155,10 +164,16 @@ class BiasComparison:
 
 
 def bias_compare(
-    bgroups: Sequence[BiasGroup], pairs: Sequence[tuple[str, str]], budgets: Sequence[int], reps: int, seed: int
+    bgroups: Sequence[BiasGroup],
+    pairs: Sequence[tuple[str, str]],
+    budgets: Sequence[int],
+    reps: int,
+    seed: int,
+    window: int = 0,
 ) -> tuple[list[BiasComparison], list[str]]:
     """The report's ``--compare`` pairs on the diagnostic: every task where both labels recorded it, at every
-    budget both reached; and notes on the rest. Its generator is its own, so that no return interval moves."""
+    budget both reached (``window``: as ``BiasGroup.at_budget``); and notes on the rest. Its generator is its
+    own, so that no return interval moves."""
     by_key = {(bg.env, bg.label): bg for bg in bgroups}
     rng = np.random.default_rng([seed, 2])
     out, notes = [], []
@@ -169,7 +184,7 @@ def bias_compare(
                 notes.append(f"bias {a}:{b} on {env}: {a if ga is None else b} recorded no bias diagnostic")
                 continue
             for budget in budgets:
-                ra, rb = ga.at_budget(budget), gb.at_budget(budget)
+                ra, rb = ga.at_budget(budget, window), gb.at_budget(budget, window)
                 if ra is None or rb is None:
                     notes.append(f"bias {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
                     continue
@@ -182,14 +197,19 @@ def bias_compare(
     return out, notes
 
 
-def _compare_markdown(comparisons: Sequence[BiasComparison], notes: Sequence[str]) -> list[str]:
+def _compare_markdown(comparisons: Sequence[BiasComparison], notes: Sequence[str], window: int) -> list[str]:
+    score = (
+        f"each seed's value the mean of its evaluations in (step - {fmt_steps(window)}, step] (`--compare-window`)"
+        if window
+        else "each seed's value at the step"
+    )
     lines = [
         "## Comparisons",
         "",
-        f"Each `--compare` pair A:B: mean(A) - mean(B) of each field with its {LEVEL:.0%} stratified-bootstrap "
-        "interval (the seeds of A and of B resampled apart). A bias difference below 0 is A's critics "
-        "overestimating less (or underestimating more) than B's; where an interval contains 0, no difference is "
-        "shown.",
+        f"Each `--compare` pair A:B, {score}: mean(A) - mean(B) of each field with its {LEVEL:.0%} "
+        "stratified-bootstrap interval (the seeds of A and of B resampled apart). A bias difference below 0 is A's "
+        "critics overestimating less (or underestimating more) than B's; where an interval contains 0, no "
+        "difference is shown.",
         "",
         "| task | step | A | B | seeds | " + " | ".join(FIELDS[f] for f in FIELDS) + " |",
         "|---|---|---|---|---|" + "---|" * len(FIELDS),
@@ -220,6 +240,7 @@ def bias_markdown(
     notes: Sequence[str],
     header: Sequence[str],
     comparisons: tuple[Sequence[BiasComparison], Sequence[str]] | None = None,
+    window: int = 0,
 ) -> str:
     """bias.md: per task, label and budget, every field as mean ± S.D. across seeds, the bias and the normalised
     bias with the 95% bootstrap interval of their mean; with ``comparisons`` (``bias_compare``), their section."""
@@ -256,7 +277,7 @@ def bias_markdown(
             )
     lines.append("")
     if comparisons is not None:
-        lines += ["", *_compare_markdown(*comparisons)]
+        lines += ["", *_compare_markdown(*comparisons, window)]
     return "\n".join(lines)
 
 
