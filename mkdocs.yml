@@ -61,6 +61,9 @@ not_in_nav: |
   /overestimation/table.md
   /overestimation/aggregate.md
   /overestimation/bias.md
+  /overestimation/compare.md
+  /overestimation/bias-window.md
+  /overestimation/compare-window.md
 
 markdown_extensions:
   - admonition
