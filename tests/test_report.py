@@ -420,7 +420,7 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
     assert -140.0 <= d["low"] <= d["point"] <= d["high"] <= -30.0
     assert c["mean_difference"]["bias_norm"]["point"] == pytest.approx(-85.0 / 200.0)
     assert c["mean_difference"]["bias_return"] == {"point": 0.0, "low": 0.0, "high": 0.0}  # the same realised
-    assert any("td3 recorded no bias diagnostic" in n for n in summary["bias_compare_notes"])
+    assert any("no bias diagnostic from td3" in n for n in summary["bias_compare_notes"])
     text = (out / "bias.md").read_text()
     assert "## Comparisons" in text and f"| Walker2d-v5 | 100k | DP-SAC | SAC | 3 v 3 | {-85.0:+.2f} [" in text
     # --compare-window: each seed's mean over its evaluations in the window, both here (bias 0, then its own)

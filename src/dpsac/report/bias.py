@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from dpsac.report.compare import LEVEL, MIN_SEEDS, mean_difference, point_interval
+from dpsac.report.compare import LEVEL, MIN_SEEDS, mean_difference, pair_readings, point_interval
 from dpsac.report.stats import Group, Stat, bootstrap_band, display, fmt_steps
 from dpsac.report.tables import Section
 
@@ -176,24 +176,20 @@ def bias_compare(
     own, so that no return interval moves."""
     by_key = {(bg.env, bg.label): bg for bg in bgroups}
     rng = np.random.default_rng([seed, 2])
-    out, notes = [], []
-    for a, b in pairs:
-        for env in sorted({env for env, label in by_key if label in (a, b)}):
-            ga, gb = by_key.get((env, a)), by_key.get((env, b))
-            if ga is None or gb is None:
-                notes.append(f"bias {a}:{b} on {env}: {a if ga is None else b} recorded no bias diagnostic")
-                continue
-            for budget in budgets:
-                ra, rb = ga.at_budget(budget, window), gb.at_budget(budget, window)
-                if ra is None or rb is None:
-                    notes.append(f"bias {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
-                    continue
-                diff: dict[str, tuple[float, float, float] | None] = {}
-                for f in FIELDS:
-                    xa, xb = ra[1][f][np.isfinite(ra[1][f])], rb[1][f][np.isfinite(rb[1][f])]
-                    diff[f] = None if min(len(xa), len(xb)) < MIN_SEEDS else mean_difference(xa, xb, reps, rng)
-                counts = (int(np.isfinite(ra[1]["bias"]).sum()), int(np.isfinite(rb[1]["bias"]).sum()))
-                out.append(BiasComparison(env, a, b, budget, min(ra[0], rb[0]), counts, diff))
+    out: list[BiasComparison] = []
+    notes: list[str] = []
+
+    def read(bg: BiasGroup, budget: int) -> tuple[int, dict[str, np.ndarray]] | None:
+        return bg.at_budget(budget, window)
+
+    missing = "no bias diagnostic from"
+    for env, a, b, budget, ra, rb in pair_readings(by_key, pairs, budgets, read, "bias", missing, notes):
+        diff: dict[str, tuple[float, float, float] | None] = {}
+        for f in FIELDS:
+            xa, xb = ra[1][f][np.isfinite(ra[1][f])], rb[1][f][np.isfinite(rb[1][f])]
+            diff[f] = None if min(len(xa), len(xb)) < MIN_SEEDS else mean_difference(xa, xb, reps, rng)
+        counts = (int(np.isfinite(ra[1]["bias"]).sum()), int(np.isfinite(rb[1]["bias"]).sum()))
+        out.append(BiasComparison(env, a, b, budget, min(ra[0], rb[0]), counts, diff))
     return out, notes
 
 

@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -210,24 +210,48 @@ def compare(
     notes: list[str] = []
     rng = np.random.default_rng(seed)
     perm_rng = np.random.default_rng([seed, 1])  # apart, so that adding the p-values moved no interval
+
+    def read(g: Group, budget: int) -> tuple[int, np.ndarray] | None:
+        return g.window_at(budget, window)
+
+    for env, a, b, budget, va, vb in pair_readings(by_key, pairs, budgets, read, "compare", "no runs of", notes):
+        if va[0] != vb[0]:
+            notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: read at {va[0]} and {vb[0]}")
+        out.append(compare_values(env, a, b, budget, va, vb, reps, rng, perm_rng, window))
+    return out, notes
+
+
+G = TypeVar("G")
+R = TypeVar("R")
+
+
+def pair_readings(
+    by_key: Mapping[tuple[str, str], G],
+    pairs: Sequence[tuple[str, str]],
+    budgets: Sequence[int],
+    read: Callable[[G, int], R | None],
+    what: str,
+    missing: str,
+    notes: list[str],
+) -> Iterator[tuple[str, str, str, int, R, R]]:
+    """(task, A, B, budget, A's reading, B's reading) for every pair on every task where both labels have a
+    group in ``by_key``, at every budget both reached (``read`` not None); a note in ``notes`` for each of the
+    rest (``what``: the notes' first word; ``missing``: what is said of a label with no group on a task)."""
     for a, b in pairs:
         envs = sorted({env for env, label in by_key if label in (a, b)})
         if not envs:
-            notes.append(f"compare {a}:{b}: no runs of either label")
+            notes.append(f"{what} {a}:{b}: {missing} either label")
         for env in envs:
             ga, gb = by_key.get((env, a)), by_key.get((env, b))
             if ga is None or gb is None:
-                notes.append(f"compare {a}:{b} on {env}: no runs of {a if ga is None else b}")
+                notes.append(f"{what} {a}:{b} on {env}: {missing} {a if ga is None else b}")
                 continue
             for budget in budgets:
-                va, vb = ga.window_at(budget, window), gb.window_at(budget, window)
-                if va is None or vb is None:
-                    notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
+                ra, rb = read(ga, budget), read(gb, budget)
+                if ra is None or rb is None:
+                    notes.append(f"{what} {a}:{b} on {env} at {fmt_steps(budget)}: not every seed got there yet")
                     continue
-                if va[0] != vb[0]:
-                    notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: read at {va[0]} and {vb[0]}")
-                out.append(compare_values(env, a, b, budget, va, vb, reps, rng, perm_rng, window))
-    return out, notes
+                yield env, a, b, budget, ra, rb
 
 
 def _ms(s: Stat) -> str:
