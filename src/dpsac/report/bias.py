@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from dpsac.report.compare import LEVEL, MIN_SEEDS, mean_difference, pair_readings, point_interval
-from dpsac.report.stats import Group, Stat, bootstrap_band, display, fmt_steps
+from dpsac.report.stats import Group, Stat, bootstrap_band, display, evaluation_at, fmt_steps, window_mask
 from dpsac.report.tables import Section
 
 # What the report reads of the diagnostic, and what each is called in its tables
@@ -46,13 +46,11 @@ class BiasGroup:
         """(step, field -> [seeds]) at the last evaluation at or before ``budget``, where the curve reaches it;
         with ``window`` > 0, each seed's value the mean of its evaluations in (step - window, step] (as the
         returns' ``--compare-window``), NaN where it has none there."""
-        if self.steps[-1] < budget:
-            return None
-        i = int(np.searchsorted(self.steps, budget, side="right")) - 1
-        if i < 0:
+        i = evaluation_at(self.steps, budget)
+        if i is None:
             return None
         step = int(self.steps[i])
-        inside = (self.steps > step - window) & (self.steps <= step) if window else self.steps == step
+        inside = window_mask(self.steps, step, window) if window else self.steps == step
         with warnings.catch_warnings():  # a seed with no counted steps in the window: NaN, left out downstream
             warnings.simplefilter("ignore", RuntimeWarning)
             return step, {f: np.nanmean(v[:, inside], axis=1) for f, v in self.values.items()}

@@ -115,7 +115,6 @@ class Comparison:
         return "no difference shown"
 
     def to_dict(self) -> dict[str, Any]:
-        ci = point_interval
         return {
             "env": self.env,
             "a": self.a,
@@ -124,9 +123,9 @@ class Comparison:
             "step": self.step,
             "a_stat": self.a_stat.to_dict(),
             "b_stat": self.b_stat.to_dict(),
-            "a_iqm": ci(self.a_iqm),
-            "b_iqm": ci(self.b_iqm),
-            "mean_difference": ci(self.diff),
+            "a_iqm": point_interval(self.a_iqm),
+            "b_iqm": point_interval(self.b_iqm),
+            "mean_difference": point_interval(self.diff),
             "iqm_ratio": self.iqm_ratio,
             "iqm_ratio_ci": {"low": self.iqm_ratio_ci[0], "high": self.iqm_ratio_ci[1]},
             "iqm_permutation_p": self.iqm_p,

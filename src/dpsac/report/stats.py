@@ -100,10 +100,8 @@ class Group:
     def values_at(self, budget: int) -> tuple[int, np.ndarray] | None:
         """(step, [seeds] values) of the last common evaluation at or before ``budget``, where every seed got as
         far as ``budget``."""
-        if not self.has_curve or self.steps[-1] < budget:
-            return None
-        i = int(np.searchsorted(self.steps, budget, side="right")) - 1
-        return None if i < 0 else (int(self.steps[i]), self.values[:, i])
+        i = evaluation_at(self.steps, budget) if self.has_curve else None
+        return None if i is None else (int(self.steps[i]), self.values[:, i])
 
     def window_at(self, budget: int, window: int) -> tuple[int, np.ndarray] | None:
         """As ``values_at``, each seed's value the mean of its evaluations in (budget - window, budget]: a score
@@ -112,12 +110,24 @@ class Group:
         if at is None or window == 0:
             return at
         step = at[0]
-        inside = (self.steps > step - window) & (self.steps <= step)
-        return step, self.values[:, inside].mean(axis=1)
+        return step, self.values[:, window_mask(self.steps, step, window)].mean(axis=1)
 
     def at_budget(self, budget: int) -> Stat | None:
         at = self.values_at(budget)
         return None if at is None else Stat.of(at[1], at[0])
+
+
+def evaluation_at(steps: np.ndarray, budget: int) -> int | None:
+    """The index of the last evaluation at or before ``budget``, where the curve ``steps`` reaches it."""
+    if steps[-1] < budget:
+        return None
+    i = int(np.searchsorted(steps, budget, side="right")) - 1
+    return None if i < 0 else i
+
+
+def window_mask(steps: np.ndarray, step: int, window: int) -> np.ndarray:
+    """The evaluations in (step - window, step], whose mean is a seed's score under ``--compare-window``."""
+    return (steps > step - window) & (steps <= step)
 
 
 def make_group(env: str, label: str, group_runs: Sequence[RunData]) -> Group:
