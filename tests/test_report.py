@@ -395,7 +395,8 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
 
 def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(tmp_path: Path) -> None:
     """--compare on the diagnostic: each field's mean(A) - mean(B) against the figure by hand, its interval
-    within the bounds the seeds allow, in bias.md and summary.json; a label without the diagnostic is a note."""
+    within the bounds the seeds allow, in bias.md and summary.json; a label without the diagnostic is a note.
+    Pendulum-v1 has no reference returns, so the rliable aggregate (most of a report's time) is left out."""
     root = tmp_path / "runs"
     k = 50_000
     bias_at_100k = {"sac": [-50.0, 0.0, 50.0], "dpsac": [-90.0, -80.0, -85.0]}
@@ -406,14 +407,14 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
     for label, per_seed in bias_at_100k.items():
         for seed, b in enumerate(per_seed):
             rows = [bias_row(100.0, 100.0, 10.0), bias_row(200.0 + b, 200.0, 20.0)]
-            write_run(root, "Walker2d-v5", label, seed, returns(label, seed), total=2 * k, bias=rows)
-    write_run(root, "Walker2d-v5", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
+            write_run(root, "Pendulum-v1", label, seed, returns(label, seed), total=2 * k, bias=rows)
+    write_run(root, "Pendulum-v1", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
     out = tmp_path / "report"
     args = ["--budgets", "100000", "--bootstrap-reps", "500", "--compare", "dpsac:sac", "td3:sac"]
     assert main(["report", str(root), "--out", str(out), *args]) == 0
     summary = json.loads((out / "summary.json").read_text())
     (c,) = summary["bias_comparisons"]
-    assert (c["env"], c["a"], c["b"], c["step"], c["seeds"]) == ("Walker2d-v5", "dpsac", "sac", 2 * k, [3, 3])
+    assert (c["env"], c["a"], c["b"], c["step"], c["seeds"]) == ("Pendulum-v1", "dpsac", "sac", 2 * k, [3, 3])
     d = c["mean_difference"]["bias"]
     assert d["point"] == pytest.approx(-85.0)  # -85 against 0
     # every resampled mean of dpsac lies in [-90, -80] and of sac in [-50, 50]: the interval within [-140, -30]
@@ -422,7 +423,7 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
     assert c["mean_difference"]["bias_return"] == {"point": 0.0, "low": 0.0, "high": 0.0}  # the same realised
     assert any("no bias diagnostic from td3" in n for n in summary["bias_compare_notes"])
     text = (out / "bias.md").read_text()
-    assert "## Comparisons" in text and f"| Walker2d-v5 | 100k | DP-SAC | SAC | 3 v 3 | {-85.0:+.2f} [" in text
+    assert "## Comparisons" in text and f"| Pendulum-v1 | 100k | DP-SAC | SAC | 3 v 3 | {-85.0:+.2f} [" in text
     # --compare-window: each seed's mean over its evaluations in the window, both here (bias 0, then its own)
     assert main(["report", str(root), "--out", str(tmp_path / "w"), *args, "--compare-window", "100000"]) == 0
     (w,) = json.loads((tmp_path / "w" / "summary.json").read_text())["bias_comparisons"]
@@ -434,7 +435,7 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
     bare = tmp_path / "bare"
     for label, per_seed in bias_at_100k.items():
         for seed in range(len(per_seed)):
-            write_run(bare, "Walker2d-v5", label, seed, returns(label, seed), total=2 * k)
+            write_run(bare, "Pendulum-v1", label, seed, returns(label, seed), total=2 * k)
     assert main(["report", str(bare), "--out", str(tmp_path / "bare-report"), *args]) == 0
     plain = json.loads((tmp_path / "bare-report" / "summary.json").read_text())
     assert plain["bias_comparisons"] == [] and plain["comparisons"][0]["a"] == "dpsac"
