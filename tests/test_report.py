@@ -219,15 +219,16 @@ def test_report_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
 
 
 def test_compare_pairs_by_hand(tmp_path: Path) -> None:
-    """compare.md / summary.json: means, S.D., IQMs and the difference's interval, against numpy by hand."""
+    """compare.md / summary.json: means, S.D., IQMs and the difference's interval, against numpy by hand (on a
+    task without reference returns: no rliable aggregate, which --compare does not read, is bootstrapped)."""
     root = tmp_path / "runs"
     a_vals = [100.0, 200.0, 300.0, 400.0, 1000.0]  # IQM: mean of the middle three, 300
     b_vals = [110.0, 190.0, 310.0, 390.0, 500.0]
     far = [5000.0 + 10 * s for s in range(5)]  # far ahead of b: its interval excludes 0
     for seed, (a, b, f) in enumerate(zip(a_vals, b_vals, far, strict=True)):
-        write_run(root, "Hopper-v5", "sac", seed, [(50_000, a), (100_000, a)], total=100_000)
-        write_run(root, "Hopper-v5", "sb3-sac", seed, [(50_000, b), (100_000, b)], total=100_000, algo="sac")
-        write_run(root, "Hopper-v5", "far", seed, [(50_000, f)], step=50_000, total=100_000, algo="sac")
+        write_run(root, "Pendulum-v1", "sac", seed, [(50_000, a), (100_000, a)], total=100_000)
+        write_run(root, "Pendulum-v1", "sb3-sac", seed, [(50_000, b), (100_000, b)], total=100_000, algo="sac")
+        write_run(root, "Pendulum-v1", "far", seed, [(50_000, f)], step=50_000, total=100_000, algo="sac")
     out = tmp_path / "report"
     code = main([
         "report", str(root), "--out", str(out), "--budgets", "50000", "100000",
@@ -254,7 +255,7 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     f = by[("far", 50_000)]
     assert f["mean_difference"]["low"] > 0 and f["verdict"] == "far ahead"
     text = (out / "compare.md").read_text()
-    assert "| Hopper-v5 | 100k | SAC | SB3 SAC | 400 ± 354 (n=5) | 300 ± 155 (n=5) |" in text
+    assert "| Pendulum-v1 | 100k | SAC | SB3 SAC | 400 ± 354 (n=5) | 300 ± 155 (n=5) |" in text
     assert f"| {c['iqm_ratio']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" in text
     assert "no difference shown" in text and "far ahead" in text
 
