@@ -151,10 +151,9 @@ def main() -> None:
                 continue
             xa = np.array([ours[s] for s in sorted(ours)])
             xb = np.array([theirs[s] for s in sorted(theirs)])
-            # fresh generators for each comparison, as dpsac report's --seed 0 draws for its first: a row's
-            # interval does not depend on which other pairs are asked for, or in what order
-            rng, perm_rng = np.random.default_rng(0), np.random.default_rng([0, 1])
-            c = compare_values(task, a, b, step, (step, xa), (step, xb), ns.reps, rng, perm_rng)
+            # dpsac report's draws at its default --seed 0 (each comparison its own generators): a row's interval
+            # does not depend on which other pairs are asked for, or in what order
+            c = compare_values(task, a, b, step, (step, xa), (step, xb), ns.reps, 0)
             seeds = span(ours) if sorted(ours) == sorted(theirs) else f"{span(ours)} v {span(theirs)}"
             print(
                 f"| {task} | {step // 1000}k | {a} - {b} | {seeds} ({len(xa)} v {len(xb)}) "

@@ -254,6 +254,15 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     assert min(a_vals) - max(b_vals) <= d["low"] and d["high"] <= max(a_vals) - min(b_vals)
     f = by[("far", 50_000)]
     assert f["mean_difference"]["low"] > 0 and f["verdict"] == "far ahead"
+    # each comparison draws from generators of its own: asked for after another pair, or alone, the same figures
+    again = tmp_path / "again"
+    code = main([
+        "report", str(root), "--out", str(again), "--budgets", "50000", "100000",
+        "--compare", "far:sb3-sac", "sac:sb3-sac", "--bootstrap-reps", "500",
+    ])  # fmt: skip
+    assert code == 0
+    moved = {(c["a"], c["budget"]): c for c in json.loads((again / "summary.json").read_text())["comparisons"]}
+    assert moved == by
     text = (out / "compare.md").read_text()
     assert "| Pendulum-v1 | 100k | SAC | SB3 SAC | 400 ± 354 (n=5) | 300 ± 155 (n=5) |" in text
     assert f"| {c['iqm_ratio']:.2f} [{r['low']:.2f}, {r['high']:.2f}] |" in text
@@ -267,8 +276,7 @@ def test_iqm_ratio_interval_is_the_ratio_of_the_resampled_iqms() -> None:
         np.array([300.0, 340.0, 390.0, 460.0, 530.0, 630.0, 3070.0]),
         np.array([320.0, 650.0, 680.0, 990.0, 2230.0]),
     )
-    c = compare_values("Hopper-v5", "a", "b", 100_000, (100_000, xa), (100_000, xb), 400, np.random.default_rng(3),
-                       np.random.default_rng(4))  # fmt: skip
+    c = compare_values("Hopper-v5", "a", "b", 100_000, (100_000, xa), (100_000, xb), 400, 3)
     rng = np.random.default_rng(3)
     ra, rb = xa[rng.integers(0, 7, size=(400, 7))], xb[rng.integers(0, 5, size=(400, 5))]
     lo, hi = np.quantile(iqm(ra) / iqm(rb), [0.025, 0.975])
@@ -430,6 +438,11 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
     (w,) = json.loads((tmp_path / "w" / "summary.json").read_text())["bias_comparisons"]
     assert w["mean_difference"]["bias"]["point"] == pytest.approx(-85.0 / 2)
     assert "(`--compare-window`)" in (tmp_path / "w" / "bias.md").read_text()
+    # each comparison draws from a generator of its own: after another pair's draws, the same figures
+    reversed_pairs = ["--compare", "sac:dpsac", "dpsac:sac"]
+    assert main(["report", str(root), "--out", str(tmp_path / "r"), *args[:4], *reversed_pairs]) == 0
+    later = json.loads((tmp_path / "r" / "summary.json").read_text())["bias_comparisons"]
+    assert [x["a"] for x in later] == ["sac", "dpsac"] and later[1] == c
     assert main(["report", str(root), "--out", str(tmp_path / "plain"), *args[:4]]) == 0  # no --compare: no section
     assert "## Comparisons" not in (tmp_path / "plain" / "bias.md").read_text()
     # the same returns without the diagnostic: its comparisons' draws moved no interval of the returns

@@ -171,9 +171,9 @@ def bias_compare(
 ) -> tuple[list[BiasComparison], list[str]]:
     """The report's ``--compare`` pairs on the diagnostic: every task where both labels recorded it, at every
     budget both reached (``window``: as ``BiasGroup.at_budget``); and notes on the rest. Its generator is its
-    own, so that no return interval moves."""
+    own, one for each comparison (as ``compare_values``'), so that no return interval moves and no comparison
+    depends on the others."""
     by_key = {(bg.env, bg.label): bg for bg in bgroups}
-    rng = np.random.default_rng([seed, 2])
     out: list[BiasComparison] = []
     notes: list[str] = []
 
@@ -183,6 +183,7 @@ def bias_compare(
     missing = "no bias diagnostic from"
     for env, a, b, budget, ra, rb in pair_readings(by_key, pairs, budgets, read, "bias", missing, notes):
         diff: dict[str, tuple[float, float, float] | None] = {}
+        rng = np.random.default_rng([seed, 2])
         for f in FIELDS:
             xa, xb = ra[1][f][np.isfinite(ra[1][f])], rb[1][f][np.isfinite(rb[1][f])]
             diff[f] = None if min(len(xa), len(xb)) < MIN_SEEDS else mean_difference(xa, xb, reps, rng)

@@ -159,15 +159,19 @@ def compare_values(
     at_a: tuple[int, np.ndarray],
     at_b: tuple[int, np.ndarray],
     reps: int,
-    rng: np.random.Generator,
-    perm_rng: np.random.Generator,
+    seed: int,
     window: int = 0,
 ) -> Comparison:
     """A against B from each seed's score (``at_a``, ``at_b``: the step read and the [seeds] values): the means,
     the IQMs with their percentile bootstrap intervals (the seeds of each label resampled apart), the difference
     of the means with its interval, the IQM ratio with its interval (the same resamples: IQM(A*) / IQM(B*)) and
-    the permutation p-value of the IQM difference."""
+    the permutation p-value of the IQM difference.
+
+    Its generators are its own, made from ``seed``, so that its intervals do not depend on which other
+    comparisons a report makes, or in what order (a new task or pair moves none of them)."""
     (step_a, xa), (step_b, xb) = at_a, at_b
+    rng = np.random.default_rng(seed)
+    perm_rng = np.random.default_rng([seed, 1])  # apart, so that adding the p-values moved no interval
     ra, rb = resample(xa, reps, rng), resample(xb, reps, rng)  # [reps, seeds of A], [reps, seeds of B]
     d = ra.mean(axis=1) - rb.mean(axis=1)
     ia, ib = float(iqm(xa)), float(iqm(xb))
@@ -207,8 +211,6 @@ def compare(
     by_key = {(g.env, g.label): g for g in groups if g.has_curve}
     out: list[Comparison] = []
     notes: list[str] = []
-    rng = np.random.default_rng(seed)
-    perm_rng = np.random.default_rng([seed, 1])  # apart, so that adding the p-values moved no interval
 
     def read(g: Group, budget: int) -> tuple[int, np.ndarray] | None:
         return g.window_at(budget, window)
@@ -216,7 +218,7 @@ def compare(
     for env, a, b, budget, va, vb in pair_readings(by_key, pairs, budgets, read, "compare", "no runs of", notes):
         if va[0] != vb[0]:
             notes.append(f"compare {a}:{b} on {env} at {fmt_steps(budget)}: read at {va[0]} and {vb[0]}")
-        out.append(compare_values(env, a, b, budget, va, vb, reps, rng, perm_rng, window))
+        out.append(compare_values(env, a, b, budget, va, vb, reps, seed, window))
     return out, notes
 
 
