@@ -230,11 +230,12 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
         write_run(root, "Pendulum-v1", "sb3-sac", seed, [(50_000, b), (100_000, b)], total=100_000, algo="sac")
         write_run(root, "Pendulum-v1", "far", seed, [(50_000, f)], step=50_000, total=100_000, algo="sac")
     out = tmp_path / "report"
-    code = main([
-        "report", str(root), "--out", str(out), "--budgets", "50000", "100000",
-        "--compare", "sac:sb3-sac", "far:sb3-sac", "--bootstrap-reps", "500",
-    ])  # fmt: skip
-    assert code == 0
+
+    def report(into: Path, *pairs: str) -> int:
+        args = ["--budgets", "50000", "100000", "--bootstrap-reps", "500", "--compare", *pairs]
+        return main(["report", str(root), "--out", str(into), *args])
+
+    assert report(out, "sac:sb3-sac", "far:sb3-sac") == 0
     summary = json.loads((out / "summary.json").read_text())
     by = {(c["a"], c["budget"]): c for c in summary["comparisons"]}
     assert set(by) == {("sac", 50_000), ("sac", 100_000), ("far", 50_000)}  # far never reached 100k: a note says
@@ -256,11 +257,7 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     assert f["mean_difference"]["low"] > 0 and f["verdict"] == "far ahead"
     # each comparison draws from generators of its own: asked for after another pair, or alone, the same figures
     again = tmp_path / "again"
-    code = main([
-        "report", str(root), "--out", str(again), "--budgets", "50000", "100000",
-        "--compare", "far:sb3-sac", "sac:sb3-sac", "--bootstrap-reps", "500",
-    ])  # fmt: skip
-    assert code == 0
+    assert report(again, "far:sb3-sac", "sac:sb3-sac") == 0
     moved = {(c["a"], c["budget"]): c for c in json.loads((again / "summary.json").read_text())["comparisons"]}
     assert moved == by
     text = (out / "compare.md").read_text()
