@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 import sys
 from pathlib import Path
 
@@ -70,3 +71,23 @@ def test_wandb_can_be_switched_on_when_resuming() -> None:
     assert config_differences(saved, Config(wandb=True, wandb_project="other").to_dict()) == []
     del saved["wandb"], saved["wandb_project"]  # a run directory from before the option existed
     assert config_differences(saved, Config().to_dict()) == []
+
+
+def test_tensorboard_writes_without_importing_torch_which_stays_importable(tmp_path: Path) -> None:
+    pytest.importorskip("torch")  # the [bench] extra, which CI installs: where tensorboardX would import it
+    code = (
+        "import sys\n"
+        "from pathlib import Path\n"
+        "from dpsac.config import Config, resolve\n"
+        "from dpsac.trackers import Trackers\n"
+        f"t = Trackers(resolve(Config()), Path({str(tmp_path)!r}), purge_step=None)\n"
+        "t.add_scalar('eval/return_mean', 1.5, 10)\n"
+        "t.close()\n"
+        "assert 'torch' not in sys.modules, 'tensorboardX imported torch'\n"
+        "import torch\n"  # refused for tensorboardX's import only
+        "print(torch.__name__)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "torch"
+    assert any(p.name.startswith("events.out.tfevents") for p in tmp_path.iterdir())

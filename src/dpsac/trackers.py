@@ -7,21 +7,23 @@ under ``<run_dir>/wandb/`` without a network, for a later ``wandb sync``.
 from __future__ import annotations
 
 import secrets
+import sys
 from pathlib import Path
 from typing import Any
 
 from dpsac.config import Config
 
 WANDB_ID_FILE = "wandb_id"  # in <run_dir>/wandb/: a resumed run continues the same W&B run
+# What tensorboardX imports when it can, for what a run never gives it (torch tensors, s3:// and gs:// paths):
+# with the [bench] extra installed, torch alone took 3-5 s of every run's start
+_TENSORBOARDX_OPTIONAL = ("torch", "boto3", "google.cloud.storage")
 
 
 class Trackers:
     """The ``add_scalar`` / ``flush`` / ``close`` of tensorboardX's SummaryWriter, sent to each tracker."""
 
     def __init__(self, cfg: Config, run_dir: Path, purge_step: int | None) -> None:
-        from tensorboardX import SummaryWriter
-
-        self.tb = SummaryWriter(str(run_dir), purge_step=purge_step, flush_secs=30)
+        self.tb = _summary_writer_class()(str(run_dir), purge_step=purge_step, flush_secs=30)
         self.wandb = _wandb_run(cfg, run_dir) if cfg.wandb else None
 
     def add_scalar(self, tag: str, value: float, step: int) -> None:
@@ -38,6 +40,19 @@ class Trackers:
         self.tb.close()
         if self.wandb is not None:
             self.wandb.finish()
+
+
+def _summary_writer_class() -> Any:
+    """tensorboardX's SummaryWriter, imported with its optional imports refused (those already made stay)."""
+    refused = [m for m in _TENSORBOARDX_OPTIONAL if m not in sys.modules]
+    for m in refused:
+        sys.modules[m] = None  # type: ignore[assignment]  # `import m` raises ImportError, which tensorboardX expects
+    try:
+        from tensorboardX import SummaryWriter
+    finally:
+        for m in refused:
+            del sys.modules[m]
+    return SummaryWriter
 
 
 def _wandb_run(cfg: Config, run_dir: Path) -> Any:
