@@ -14,3 +14,8 @@ os.environ.setdefault("JAX_PLATFORMS", "cpu")
 if "DPSAC_CACHE_DIR" not in os.environ:
     os.environ["DPSAC_CACHE_DIR"] = tempfile.mkdtemp(prefix="dpsac-test-cache-")
     atexit.register(shutil.rmtree, os.environ["DPSAC_CACHE_DIR"], ignore_errors=True)
+# Every program is cached, however fast its compile (a run caches those over 0.5 s only): the suite builds the
+# same shapes again and again, in fresh agents, workers and subprocesses, and skips about a third of its
+# compiles so. JAX reads these when imported, here and in every process a test starts.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.environ["DPSAC_CACHE_DIR"], "jax-compilation-cache"))
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")

@@ -74,9 +74,14 @@ def cache_dir() -> Path:
 
 
 def enable_compilation_cache() -> None:
-    """Persist compiled updates so that a second run of the same shapes skips the compile."""
+    """Persist compiled updates so that a second run of the same shapes skips the compile.
+
+    A cache the caller configured already (JAX_COMPILATION_CACHE_DIR, or jax.config) is left as it is, with
+    its own settings."""
     import jax
 
+    if jax.config.jax_compilation_cache_dir:  # type: ignore[attr-defined]
+        return
     path = cache_dir() / "jax-compilation-cache"
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
