@@ -58,6 +58,9 @@ not_in_nav: |
   /parity/newdefault/aggregate.md
   /parity/newdefault/compare.md
   /parity/newdefault/bias.md
+  /parity/td3/table.md
+  /parity/td3/aggregate.md
+  /parity/td3/compare.md
   /overestimation/table.md
   /overestimation/aggregate.md
   /overestimation/bias.md
