@@ -31,6 +31,10 @@ TINY = [
     "--set", "eval_episodes=1", "--set", "hidden=16,16", "--set", "batch_size=32", "--set", "log_every=500",
 ]  # fmt: skip
 SLURM = ["--backend", "slurm", "--slurm-time", "10", "--slurm-mem", "2G"]
+# The runs signalled after their first checkpoint (at step 500) must still be training when the signal comes:
+# with every program cached, these tiny networks train at about 1,400 steps/s, so that 2,500 steps ended in
+# under 2 s, before the cancelled test's second sweep command had started; 20,000 leave 10 s or more
+SIGNALLED_TOTAL = 20_000
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +121,7 @@ def test_a_two_run_sweep_end_to_end(cluster: Path, tmp_path: Path, capsys: pytes
 
 
 def test_a_preempted_job_requeues_and_resumes(cluster: Path, tmp_path: Path) -> None:
-    out, total = tmp_path / "runs", 2500
+    out, total = tmp_path / "runs", SIGNALLED_TOTAL
     run_dir = out / "Hopper-v5" / "sac" / "seed_0"
     sweep = subprocess.Popen(_sweep_cmd(out, [0], total, "--wait"), stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     _wait_for(lambda: (run_dir / "checkpoint" / "meta.json").exists(), 300, "the first checkpoint")
@@ -138,7 +142,7 @@ def test_a_preempted_job_requeues_and_resumes(cluster: Path, tmp_path: Path) -> 
 
 
 def test_a_cancelled_job_resumes_when_the_sweep_is_run_again(cluster: Path, tmp_path: Path) -> None:
-    out, total = tmp_path / "runs", 2500
+    out, total = tmp_path / "runs", SIGNALLED_TOTAL
     run_dir = out / "Hopper-v5" / "sac" / "seed_0"
     first = subprocess.run(_sweep_cmd(out, [0], total), capture_output=True, text=True, timeout=300)
     assert first.returncode == 0 and "1 submitted to Slurm" in first.stdout, first.stderr
