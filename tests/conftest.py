@@ -7,6 +7,8 @@ import os
 import shutil
 import tempfile
 
+from dpsac.device import compilation_cache_path  # imports no JAX
+
 # Before JAX is imported by any test: tests run on the CPU, and the compilation cache lives in a temp dir
 # that the process which made it removes at exit (pytest-xdist's workers inherit the variable, so they share
 # the main process's directory and make none of their own).
@@ -15,7 +17,7 @@ if "DPSAC_CACHE_DIR" not in os.environ:
     os.environ["DPSAC_CACHE_DIR"] = tempfile.mkdtemp(prefix="dpsac-test-cache-")
     atexit.register(shutil.rmtree, os.environ["DPSAC_CACHE_DIR"], ignore_errors=True)
 # Every program is cached, however fast its compile (a run caches those over 0.5 s only): the suite builds the
-# same shapes again and again, in fresh agents, workers and subprocesses, and skips about a third of its
-# compiles so. JAX reads these when imported, here and in every process a test starts.
-os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(os.environ["DPSAC_CACHE_DIR"], "jax-compilation-cache"))
+# same shapes again and again, in fresh agents, workers and subprocesses (test_agents.py alone took 2 min 49 s
+# so, against 3 min 57 s). JAX reads these when imported, here and in every process a test starts.
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(compilation_cache_path()))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")

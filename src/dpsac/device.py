@@ -73,6 +73,11 @@ def cache_dir() -> Path:
     return Path(env) if env else Path(tempfile.gettempdir()) / f"dpsac-{uid}"
 
 
+def compilation_cache_path() -> Path:
+    """Where a run's compiled programs are kept, under ``cache_dir()``."""
+    return cache_dir() / "jax-compilation-cache"
+
+
 def enable_compilation_cache() -> None:
     """Persist compiled updates so that a second run of the same shapes skips the compile.
 
@@ -82,7 +87,7 @@ def enable_compilation_cache() -> None:
 
     if jax.config.jax_compilation_cache_dir:  # type: ignore[attr-defined]
         return
-    path = cache_dir() / "jax-compilation-cache"
+    path = compilation_cache_path()
     path.mkdir(parents=True, exist_ok=True)
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)

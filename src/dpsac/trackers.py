@@ -44,7 +44,7 @@ class Trackers:
 
 def _summary_writer_class() -> Any:
     """tensorboardX's SummaryWriter, imported with its optional imports refused (those already made stay)."""
-    refused = [m for m in _TENSORBOARDX_OPTIONAL if m not in sys.modules]
+    refused = [] if "tensorboardX" in sys.modules else [m for m in _TENSORBOARDX_OPTIONAL if m not in sys.modules]
     for m in refused:
         sys.modules[m] = None  # type: ignore[assignment]  # `import m` raises ImportError, which tensorboardX expects
     try:
