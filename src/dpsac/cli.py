@@ -511,6 +511,8 @@ def cmd_report(ns: argparse.Namespace) -> int:
         compare_window=ns.compare_window,
     )
     summary = make_report(ns.runs, ns.out, options)
+    for warning in summary["provenance"]["warnings"]:
+        print(f"warning: {warning}", file=sys.stderr)
     for note in summary["notes"] + summary["aggregate_notes"] + summary["compare_notes"]:
         print(f"note: {note}", file=sys.stderr)
     print(f"{ns.out}: " + ", ".join(summary["files"]))

@@ -105,6 +105,7 @@ def provenance_lines(p: Mapping[str, Any]) -> list[str]:
         + (", ".join(f"`{c}`" for c in p["git_commits"]) or "unknown")
         + f", on {'; '.join(p['machines']) or 'unknown hardware'}; the runs trained for "
         f"{p['train_time_s'] / 60:.1f} min in all (one core each, without evaluations and compiles).",
+        *(f"**Warning**: {w}." for w in p["warnings"]),
     ]
     for s in p["sweeps"]:
         argv = s["argv"] or []

@@ -206,9 +206,11 @@ def _estimate(
     with _seeded_global_numpy(seed):
         point_arr, ci_arr = library.get_interval_estimates(scores, four, reps=reps)
         pairs = {f"{x},{y}": (scores[x], scores[y]) for x, y in itertools.permutations(labels, 2)}
-        poi_point, poi_ci = (
-            library.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps) if pairs else ({}, {})
-        )
+        # rliable returns {pair: point} and {pair: [2, 1] interval}; with one label there is no pair to estimate
+        poi_point: dict[str, np.ndarray] = {}
+        poi_ci: dict[str, np.ndarray] = {}
+        if pairs:
+            poi_point, poi_ci = library.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps)
         everything = np.concatenate([s.ravel() for s in scores.values()])
         taus = np.linspace(min(0.0, float(everything.min())), max(1.0, float(everything.max())), 101)
         profiles, profile_cis = library.create_performance_profile(scores, taus, reps=reps)

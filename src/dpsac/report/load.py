@@ -8,6 +8,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -160,6 +161,10 @@ def load_runs(root: str | Path) -> list[RunData]:
     return found
 
 
+def _counted(n: Counter[str]) -> str:
+    return ", ".join(f"{k} ({v} run{'s' * (v != 1)})" for k, v in sorted(n.items()))
+
+
 def _parse_time(text: Any) -> datetime | None:
     try:
         return datetime.strptime(str(text), "%Y-%m-%dT%H:%M:%S%z")
@@ -167,10 +172,18 @@ def _parse_time(text: Any) -> datetime | None:
         return None
 
 
+# the packages whose versions can move a run's numbers: runs compared under different ones are flagged
+NUMERIC_PACKAGES = ("jax", "jaxlib", "mujoco", "gymnasium", "numpy", "optax")
+
+
 def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any]:
     """What made these runs, from their config.json and the sweep's events: commits, versions, hardware,
-    the sweep commands with their wall time, and the runs' training time."""
+    the sweep commands with their wall time, the runs' training time, and warnings where the runs were made
+    under different package versions, locks or kinds of CPU."""
     commits, versions, machines = set(), set(), set()
+    packages: dict[str, Counter[str]] = {pkg: Counter() for pkg in NUMERIC_PACKAGES}
+    cpus: Counter[str] = Counter()
+    locks: Counter[str] = Counter()
     train_s = 0.0
     for r in found:
         d = _read_json(r.path / "config.json")
@@ -178,10 +191,27 @@ def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any
             commits.add(str(d["git_commit"]))
         if d.get("versions", {}).get("dpsac"):
             versions.add(str(d["versions"]["dpsac"]))
+        for pkg in NUMERIC_PACKAGES:
+            packages[pkg][str(d.get("versions", {}).get(pkg))] += 1
         hw = d.get("hardware", {})
         if hw:
             machines.add(f"{hw.get('cpu')}, {hw.get('cpu_count')} cores, {hw.get('jax_backend')}")
+            isa = " ".join(hw["cpu_isa"]) if "cpu_isa" in hw else "instruction sets not recorded"
+            accelerators = ", ".join(hw.get("accelerators") or [])
+            cpus[f"{hw.get('cpu')} ({isa})" + (f" with {accelerators}" if accelerators else "")] += 1
+        lock = d.get("lock")
+        locks[str(lock["sha256"])[:12] if lock else "no lock"] += 1
         train_s += float(_read_json(r.path / "status.json").get("train_time_s") or 0.0)
+    warnings = [
+        f"the runs were made under different {pkg} versions: {_counted(n)}" for pkg, n in packages.items() if len(n) > 1
+    ]
+    if len(locks) > 1:
+        warnings.append(f"the runs were installed from different locks: {_counted(locks)}")
+    if len(cpus) > 1:
+        warnings.append(
+            f"the runs ran on different CPUs: {_counted(cpus)}; the same seed gives the same run only with the same "
+            "versions on the same kind of CPU"
+        )
     sweeps: dict[str, dict[str, Any]] = {}
     events = Path(root) / SWEEP_DIR / "events.jsonl"
     lines = events.read_text().splitlines() if events.exists() else []
@@ -201,6 +231,7 @@ def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any
         "git_commits": sorted(commits),
         "dpsac_versions": sorted(versions),
         "machines": sorted(machines),
+        "warnings": warnings,
         "sweeps": list(sweeps.values()),
         "sweeps_wall_s": sum(s["wall_s"] or 0.0 for s in sweeps.values()),
         "train_time_s": train_s,
