@@ -7,10 +7,9 @@ the requirements without a new lock fails the tests.
 import hashlib
 import json
 import sys
+import tomllib
 from pathlib import Path
 from typing import Any
-
-import tomllib
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PYTHON=${PYTHON:-python3}
-"$PYTHON" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 10) else "dpsac needs Python >= 3.10")'
+"$PYTHON" -c 'import sys; sys.exit(0 if sys.version_info >= (3, 11) else "dpsac needs Python >= 3.11")'
 [ -x .venv/bin/python ] || "$PYTHON" -m venv .venv
 export PIP_DISABLE_PIP_VERSION_CHECK=1
 # --no-deps: the lock holds every package already, and what it lacks must fail here, not be resolved afresh
