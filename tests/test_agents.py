@@ -541,7 +541,7 @@ def test_greedy_select_uses_the_rule_at_mean_actions(rule: str) -> None:
 def test_the_fast_path_gives_the_plain_updates_losses(algo: str) -> None:
     """The trainer's path (U updates as one lax.scan, stacked over seeds, donated buffers) against U plain
     calls of the agent's update: the same losses, metric sums and parameters, to float rounding."""
-    from dpsac.train import _over_lanes, learn_fn, scan_learn
+    from dpsac.train.step import over_lanes, scan_updates, update_into_window
 
     cfg = config(algo)
     agent = make_agent(cfg, SPACES)
@@ -557,7 +557,7 @@ def test_the_fast_path_gives_the_plain_updates_losses(algo: str) -> None:
     stacked = {k: jnp.stack([b[k] for b in batches])[None] for k in batches[0]}  # [seed, U, B, ...]
     shapes = jax.eval_shape(agent.update, state, batches[0])[1]
     acc = {k: (jnp.zeros((1, *v.shape)), jnp.zeros((1, *v.shape), jnp.int32)) for k, v in shapes.items()}
-    fast = jax.jit(_over_lanes(scan_learn(learn_fn(agent)), 1), donate_argnums=(0, 2))
+    fast = jax.jit(over_lanes(scan_updates(update_into_window(agent)), 1), donate_argnums=(0, 2))
     fast_state, fast_acc = fast(jax.tree.map(lambda x: jnp.copy(x)[None], state), stacked, acc)
     for k, (total, count) in fast_acc.items():
         present = [np.asarray(m[k]) for m in plain_metrics if not np.any(np.isnan(np.asarray(m[k])))]

@@ -96,10 +96,10 @@ def test_a_task_in_its_own_process_steps_bit_for_bit_as_in_the_trainers_thread()
     """--env-processes' task process: the same observations, rewards, ends and resets as the task stepped in this
     process, for the same actions, over many episodes."""
     from dpsac.envs import make_env
-    from dpsac.train import _TaskProcess
+    from dpsac.train.task_process import TaskProcess
 
     local, _ = make_env("Hopper-v5", 3)
-    remote = _TaskProcess("Hopper-v5", 3)
+    remote = TaskProcess("Hopper-v5", 3)
     try:
         rng = np.random.default_rng(0)
         episode, ends = 0, 0

@@ -184,14 +184,14 @@ def test_status_lists_done_running_interrupted_failed_pending(
     p = sweep.plan(
         out=tmp_path, algos=["sac"], envs=["Hopper-v5"], seeds=[0, 1, 2, 3, 4], overrides={"total_steps": 900}
     )
-    sweep_records._update_manifest(p)  # what a sweep writes first: the runs it plans
+    sweep_records.update_manifest(p)  # what a sweep writes first: the runs it plans
     root = tmp_path / "Hopper-v5" / "sac"
     _write_status(root / "seed_0", "done", 900, 900, 123.4)
     _write_status(root / "seed_1", "running", 300, 900, 50.0)
     _write_status(root / "seed_2", "running", 600, 900, 60.0)  # killed: nobody holds its lock
     (root / "seed_3").mkdir()
     (root / "seed_3" / "error.txt").write_text("ConfigError: tau=5.0 is invalid: must be in (0, 1]\n\nTraceback...")
-    with sweep_records._run_lock(p.records, "Hopper-v5/sac/seed_1") as held:
+    with sweep_records.run_lock(p.records, "Hopper-v5/sac/seed_1") as held:
         assert held
         assert main(["sweep", "--status", str(tmp_path)]) == 0
     lines = capsys.readouterr().out.splitlines()
@@ -272,7 +272,7 @@ def test_a_population_worker_skips_busy_and_done_members_and_splits_resumable_fr
     monkeypatch.setattr(train_module, "train_population", fake_train_population)
     records = tmp_path / sweep.SWEEP_DIR
     log = records / "logs" / "Hopper-v5__sac__seed_0.log"
-    with sweep_records._run_lock(records, "Hopper-v5/sac/seed_5") as held:  # another process trains seed 5
+    with sweep_records.run_lock(records, "Hopper-v5/sac/seed_5") as held:  # another process trains seed 5
         assert held
         outcomes = sweep_unit._train_population_locked(cfgs, records, "s1", None, log)
     assert calls == [([0, 1], True, False), ([3], True, False), ([2], False, True)]

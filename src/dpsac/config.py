@@ -2,7 +2,8 @@
 
 Every field carries its help text and where its default comes from (``source``); the command
 line (``dpsac train --help``) is generated from these fields, so the two cannot drift.
-Defaults follow Table 1 of the paper (``shared/paper/SPEC.md``); TD3's follow its own paper.
+Defaults follow Table 1 of the paper; "SPEC An" names ambiguity An of docs/specification.md, where each is resolved.
+TD3's defaults follow its own paper.
 """
 
 from __future__ import annotations
@@ -309,10 +310,6 @@ def validate(cfg: Config) -> None:
         cfg.batch_size,
         f"at most buffer_size ({cfg.buffer_size})",
     )
-    if cfg.impl == "sb3":
-        from dpsac.sb3 import check_sb3
-
-        check_sb3(cfg)
     # an optional integration: say what to install before anything is written, not at the first log line
     if cfg.wandb and importlib.util.find_spec("wandb") is None:
         raise ConfigError("--wandb needs the wandb package, which is not installed: pip install 'dpsac[wandb]'")

@@ -179,7 +179,7 @@ def export(source: str | Path, fmt: str, out: str | Path, member: int | None = N
         ConfigError: a bad format, name or directory, an unreadable policy, or ONNX export without the
             ``onnx`` package (``pip install 'dpsac[onnx]'``).
     """
-    from dpsac.runs import atomic_write_bytes, atomic_write_json
+    from dpsac.runs.files import atomic_write_bytes, atomic_write_json
 
     if fmt not in FORMATS:
         raise ConfigError(f"format={fmt!r} is invalid: must be one of {', '.join(FORMATS)}")

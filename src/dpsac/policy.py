@@ -39,7 +39,7 @@ def write_policy(stem: Path, layers: Sequence[Mapping[str, np.ndarray]], meta: d
 
     The JSON also goes into the safetensors header, so that the .safetensors file alone is self-contained.
     """
-    from dpsac.runs import atomic_write_json
+    from dpsac.runs.files import atomic_write_json
 
     arrays = {f"layers.{i}.{k}": np.ascontiguousarray(v) for i, layer in enumerate(layers) for k, v in layer.items()}
     full = {"format": FORMAT, "format_version": FORMAT_VERSION, **meta}

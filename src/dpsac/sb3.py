@@ -294,7 +294,7 @@ def train_sb3(cfg: Config, run_dir: Path, resume: bool = False) -> None:
     import torch
     from stable_baselines3.common.callbacks import BaseCallback
 
-    from dpsac.train import Interrupted, deferred_signals
+    from dpsac.train.signals import Interrupted, deferred_signals
 
     if cfg.threads is not None:
         torch.set_num_threads(cfg.threads)

@@ -1,6 +1,6 @@
 """SAC v2 and Dual-Policy SAC: one agent with a policy ensemble of K members (K = 1 is SAC).
 
-Algorithm 1 of SPEC.md: each of the K policies samples an action, the selection rule picks one member
+Algorithm 1 (docs/specification.md): each of the K policies samples an action, the selection rule picks one member
 per transition (or per minibatch), and only the selected action is scored by the critics, acted on, or
 trained. With K = 1 the selection always picks member 0 and every line reduces to SAC's.
 """
@@ -15,7 +15,7 @@ import numpy as np
 import optax
 
 from dpsac import losses, nets
-from dpsac.agents import Probe
+from dpsac.agents.base import Probe
 from dpsac.config import Config
 from dpsac.envs import Spaces
 

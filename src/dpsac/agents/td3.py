@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import optax
 
 from dpsac import losses, nets
-from dpsac.agents import Probe
+from dpsac.agents.base import Probe
 from dpsac.config import Config
 from dpsac.envs import Spaces
 

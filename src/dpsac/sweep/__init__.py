@@ -21,6 +21,8 @@ its run directory) and the others go on. The sweep keeps its own records beside 
 
 from __future__ import annotations
 
+import dataclasses
+import os
 import sys
 import time
 import uuid
@@ -35,6 +37,7 @@ from dpsac.sweep.backend import Runner
 from dpsac.sweep.grid import (
     GRID_KEYS,
     PRESETS,
+    SWEEP_DIR,
     Plan,
     Variant,
     check_key,
@@ -46,24 +49,31 @@ from dpsac.sweep.grid import (
     populations,
 )
 from dpsac.sweep.local import LocalRunner
-from dpsac.sweep.ray import RayRunner, _check_ray_installed, _ray_connect
+from dpsac.sweep.ray import RayRunner, check_ray_installed, ray_connect
 from dpsac.sweep.records import (
     ERROR_FILE,
-    SWEEP_DIR,
     RunState,
     RunStatus,
-    _update_manifest,
     format_status,
     log_event,
     read_events,
     run_name,
     run_status,
-    statuses,
+    run_statuses,
+    update_manifest,
 )
-from dpsac.sweep.slurm import SlurmOptions, SlurmRunner, check_slurm
+from dpsac.sweep.slurm import SlurmOptions, SlurmRunner, check_slurm, run_job_states
 from dpsac.sweep.unit import Outcome, Result, run_unit
 
 Backend = Literal["local", "ray", "slurm"]
+
+
+def statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
+    """Every run a sweep planned into ``out`` or found there, with its Slurm job's state where it has one."""
+    jobs = run_job_states(Path(out))
+    return [dataclasses.replace(r, slurm=jobs[r.name]) if r.name in jobs else r for r in run_statuses(out)]
+
+
 BACKENDS: tuple[str, ...] = get_args(Backend)
 
 # --- the sweep
@@ -125,7 +135,7 @@ def check_backend(
     if backend != "slurm" and slurm is not None:
         raise ConfigError("the --slurm-* options and --wait are for --backend slurm")
     if backend == "ray":
-        _check_ray_installed()
+        check_ray_installed()
     if backend == "slurm":
         check_slurm(slurm or SlurmOptions(), gpus_per_run)
 
@@ -164,7 +174,7 @@ def run(
     """Train every run of the plan not yet done: finished runs are skipped, unfinished ones resumed."""
     say = report or (lambda line: print(f"[dpsac sweep] {line}", file=sys.stderr, flush=True))
     check_backend(backend, workers, address, gpus_per_run, slurm)
-    ray = _ray_connect(address) if backend == "ray" else None  # a cluster out of reach: nothing written yet
+    ray = ray_connect(address) if backend == "ray" else None  # a cluster out of reach: nothing written yet
     runner: Runner
     if ray is not None:
         runner = RayRunner(ray, p.cpus_per_run, gpus_per_run)
@@ -181,7 +191,7 @@ def run(
 
 def _sweep(p: Plan, runner: Runner, backend: str, say: Callable[[str], None]) -> SweepResult:
     sweep_id = f"{time.strftime('%Y%m%d-%H%M%S')}-{uuid.uuid4().hex[:6]}"
-    _update_manifest(p)
+    update_manifest(p)
     extra = {"population": p.population} if p.population > 1 else {}
     log_event(p.records, "sweep-start", sweep=sweep_id, runs=len(p.configs), backend=backend, argv=sys.argv, **extra)
 

@@ -17,7 +17,9 @@ from typing import Any, Literal, get_args, get_origin
 from dpsac import runs
 from dpsac.config import ALGOS, IMPLS, LABEL_PATTERN, Config, ConfigError, resolve
 from dpsac.envs import make_env
-from dpsac.sweep.records import SWEEP_DIR
+from dpsac.sb3 import check_sb3
+
+SWEEP_DIR = "_sweep"  # the sweep's own records, beside its runs under out
 
 # The grid of the paper's section 6; its settings are Table 1's, which are Config's defaults.
 PRESETS: dict[str, dict[str, tuple[Any, ...]]] = {
@@ -227,6 +229,8 @@ def plan(
                         label = f"sb3-{label}" if impl == "sb3" else label
                     cfg = Config(algo=algo, env=env, seed=seed, label=label, impl=impl, **base)  # type: ignore[arg-type]
                     resolve(cfg)  # the grid and --set: a bad value here is bad for the whole sweep
+                    if impl == "sb3":
+                        check_sb3(cfg)
                     if variant is not None:
                         cfg = cfg.replace(**variant.overrides)
                     configs.append(cfg)

@@ -13,8 +13,8 @@ from pathlib import Path
 from typing import Any
 
 from dpsac.config import Config
-from dpsac.sweep.records import SWEEP_DIR, _log_path, run_name
-from dpsac.sweep.unit import Outcome, _describe, _record_unit_crash, run_unit
+from dpsac.sweep.records import SWEEP_DIR, run_log_path, run_name
+from dpsac.sweep.unit import Outcome, describe_outcome, record_unit_crash, run_unit
 
 # --- backends
 
@@ -48,7 +48,7 @@ def core_slots(workers: int | None, cpus_per_run: int) -> list[list[int]]:
 def _describe_start(unit: Sequence[Config]) -> str:
     if len(unit) == 1:
         return f"start {run_name(unit[0])}"
-    log = _log_path(Path(SWEEP_DIR), run_name(unit[0])).as_posix()
+    log = run_log_path(Path(SWEEP_DIR), run_name(unit[0])).as_posix()
     return f"start {', '.join(run_name(c) for c in unit)} as one population (its log: {log})"
 
 
@@ -69,11 +69,11 @@ def _run_local(
         else:
             code = proc.exitcode
             why = f"signal {signal.Signals(-code).name}" if code is not None and code < 0 else f"exit code {code}"
-            got = _record_unit_crash(unit, sweep_id, f"its worker process ended with {why} before reporting")
+            got = record_unit_crash(unit, sweep_id, f"its worker process ended with {why} before reporting")
         conn.close()
         for outcome in got:
             outcomes.append(outcome)
-            report(_describe(outcome))
+            report(describe_outcome(outcome))
 
     previous = signal.signal(signal.SIGTERM, _raise_terminated)
     try:

@@ -8,19 +8,19 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from dpsac.config import Config, ConfigError
-from dpsac.sweep.records import _first_line, run_name
-from dpsac.sweep.unit import Outcome, _describe, _record_unit_crash, run_unit
+from dpsac.sweep.records import first_line, run_name
+from dpsac.sweep.unit import Outcome, describe_outcome, record_unit_crash, run_unit
 
 
-def _check_ray_installed() -> None:
+def check_ray_installed() -> None:
     # looked up, not imported: Ray reads the environment that makes a local Ray bind to loopback at import
     if importlib.util.find_spec("ray") is None:
         raise ConfigError("backend='ray' needs Ray, which is not installed: pip install 'dpsac[ray]'")
 
 
-def _ray_connect(address: str | None) -> Any:
+def ray_connect(address: str | None) -> Any:
     """Join the cluster at ``address``, or start a private one on loopback; ConfigError when that fails."""
-    _check_ray_installed()
+    check_ray_installed()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports leave the machine
     if not address:
         # A private single-machine Ray that binds to loopback only: Ray does so where its clusters are off (its
@@ -68,10 +68,10 @@ def _run_ray(
             try:
                 got = [Outcome(**d) for d in ray.get(ref)]
             except ray.exceptions.RayError as e:
-                got = _record_unit_crash(unit, sweep_id, f"its Ray task failed: {_first_line(str(e))}")
+                got = record_unit_crash(unit, sweep_id, f"its Ray task failed: {first_line(str(e))}")
             for outcome in got:
                 outcomes.append(outcome)
-                report(_describe(outcome))
+                report(describe_outcome(outcome))
     except KeyboardInterrupt:
         for ref in pending:
             ray.cancel(ref)  # a KeyboardInterrupt in the task: it writes its status and stops

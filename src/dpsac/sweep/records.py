@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import fcntl
 import json
 import os
@@ -15,11 +14,11 @@ from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from dpsac import runs
 from dpsac.config import Config, ConfigError
+from dpsac.sweep.grid import SWEEP_DIR
 
 if TYPE_CHECKING:
     from dpsac.sweep.grid import Plan
 
-SWEEP_DIR = "_sweep"
 ERROR_FILE = "error.txt"
 
 
@@ -28,14 +27,14 @@ def run_name(cfg: Config) -> str:
     return runs.run_dir_for(cfg.out, cfg).relative_to(cfg.out).as_posix()
 
 
-def _log_path(records: Path, name: str) -> Path:
+def run_log_path(records: Path, name: str) -> Path:
     return records / "logs" / f"{_record_name(name)}.log"
 
 
 # --- the sweep's records
 
 
-def _now() -> str:
+def now() -> str:
     return time.strftime("%Y-%m-%dT%H:%M:%S%z")
 
 
@@ -46,7 +45,7 @@ def _record_name(name: str) -> str:
 def log_event(records: Path, event: str, **fields: Any) -> None:
     """Append one JSON line; a single O_APPEND write, so lines from concurrent workers never interleave."""
     records.mkdir(parents=True, exist_ok=True)
-    line = json.dumps({"time": _now(), "event": event, **fields}) + "\n"
+    line = json.dumps({"time": now(), "event": event, **fields}) + "\n"
     fd = os.open(records / "events.jsonl", os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
     try:
         os.write(fd, line.encode())
@@ -61,7 +60,7 @@ def read_events(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
     return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
 
 
-def _update_manifest(p: Plan) -> None:
+def update_manifest(p: Plan) -> None:
     path = p.records / "manifest.json"
     manifest: dict[str, Any] = {"runs": {}}
     with contextlib.suppress(OSError, ValueError):
@@ -79,7 +78,7 @@ def _update_manifest(p: Plan) -> None:
 
 
 @contextlib.contextmanager
-def _run_lock(records: Path, name: str) -> Iterator[bool]:
+def run_lock(records: Path, name: str) -> Iterator[bool]:
     """Hold the run's lock while training it; yields False if another process holds it.
 
     flock, because the kernel releases it when its holder dies, even by SIGKILL: no stale lock to clean up.
@@ -129,7 +128,7 @@ class RunStatus:
     slurm: str | None = None  # the state of the run's last Slurm job, e.g. "RUNNING (job 1234_0)"
 
 
-def _read_status(run_dir: Path) -> dict[str, Any]:
+def read_status(run_dir: Path) -> dict[str, Any]:
     with contextlib.suppress(OSError, ValueError):
         status = runs.read_json(run_dir / "status.json")
         if isinstance(status, dict):
@@ -137,7 +136,7 @@ def _read_status(run_dir: Path) -> dict[str, Any]:
     return {}
 
 
-def _first_line(text: str | None) -> str | None:
+def first_line(text: str | None) -> str | None:
     return text.strip().splitlines()[0] if text and text.strip() else None
 
 
@@ -147,7 +146,7 @@ def run_status(out: Path, name: str, total_steps: int | None = None) -> RunStatu
     ``total_steps`` is what the sweep asks for; a run done at fewer steps is resumable, not done.
     """
     run_dir = out / name
-    status = _read_status(run_dir)
+    status = read_status(run_dir)
     state = status.get("state")
     step = int(status.get("step") or 0)
     total = total_steps if total_steps is not None else status.get("total_steps")
@@ -163,13 +162,13 @@ def run_status(out: Path, name: str, total_steps: int | None = None) -> RunStatu
         return make("done")
     if error_path.exists() or state in ("failed", "diverged"):
         text = error_path.read_text() if error_path.exists() else None
-        return make("failed", _first_line(text) or status.get("error") or str(state))
+        return make("failed", first_line(text) or status.get("error") or str(state))
     if status or runs.find_checkpoint(run_dir) is not None:
         return make("interrupted")
     return make("pending")
 
 
-def statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
+def run_statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
     """Every run a sweep planned into ``out`` and every run directory found there, sorted by name."""
     root = Path(out)
     if not root.is_dir():
@@ -181,11 +180,7 @@ def statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
     for path in root.glob("*/*/seed_*"):
         if path.is_dir() and path.parent.parent.name != SWEEP_DIR:
             planned.setdefault(path.relative_to(root).as_posix(), None)
-    rows = [run_status(root, name, total) for name, total in sorted(planned.items())]
-    from dpsac.sweep.slurm import run_job_states  # where a Slurm sweep wrote into root: its jobs' states
-
-    jobs = run_job_states(root)
-    return [dataclasses.replace(r, slurm=jobs[r.name]) if r.name in jobs else r for r in rows]
+    return [run_status(root, name, total) for name, total in sorted(planned.items())]
 
 
 def format_status(rows: Sequence[RunStatus]) -> str:

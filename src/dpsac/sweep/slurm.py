@@ -26,7 +26,7 @@ from typing import Any
 from dpsac import runs
 from dpsac.config import Config, ConfigError
 from dpsac.sweep.records import SWEEP_DIR, log_event, read_events, run_name, run_status
-from dpsac.sweep.unit import Outcome, Result, _describe, run_unit
+from dpsac.sweep.unit import Outcome, Result, describe_outcome, run_unit
 
 JOBS_FILE = "slurm.json"
 # squeue's states of a job that will still run (or is running): a rerun must not submit its runs again
@@ -253,5 +253,5 @@ class SlurmRunner:
                 seconds = float(ends.get(st.name, {}).get("seconds") or 0.0)
                 o = Outcome(st.name, result, mode, st.step, st.last_eval, st.error, seconds)
                 outcomes.append(o)
-                report(_describe(o) + f" (Slurm job {job.job_id})")
+                report(describe_outcome(o) + f" (Slurm job {job.job_id})")
         return outcomes

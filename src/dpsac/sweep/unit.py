@@ -23,12 +23,12 @@ from dpsac.config import Config
 from dpsac.sweep.records import (
     ERROR_FILE,
     SWEEP_DIR,
-    _log_path,
-    _now,
-    _read_status,
-    _run_lock,
     log_event,
+    now,
     read_events,
+    read_status,
+    run_lock,
+    run_log_path,
     run_name,
     run_status,
 )
@@ -81,10 +81,10 @@ def _record_crash(cfg: Config, sweep_id: str, why: str, log: Path | None = None)
     name = run_name(cfg)
     run_dir = runs.run_dir_for(cfg.out, cfg)
     error = f"WorkerDied: {why}"
-    log = log or _log_path(Path(cfg.out) / SWEEP_DIR, name)
+    log = log or run_log_path(Path(cfg.out) / SWEEP_DIR, name)
     run_dir.mkdir(parents=True, exist_ok=True)
     runs.atomic_write_bytes(
-        run_dir / ERROR_FILE, f"{error}\n\nrun {name}, sweep {sweep_id}, {_now()}; its log: {log}\n".encode()
+        run_dir / ERROR_FILE, f"{error}\n\nrun {name}, sweep {sweep_id}, {now()}; its log: {log}\n".encode()
     )
     log_event(Path(cfg.out) / SWEEP_DIR, "failed", sweep=sweep_id, run=name, error=error)
     return Outcome(name, "failed", error=error)
@@ -103,7 +103,7 @@ def run_unit(cfg_dicts: list[dict[str, Any]], sweep_id: str, cores: list[int] | 
     """
     cfgs = [Config.from_dict(d) for d in cfg_dicts]
     records = Path(cfgs[0].out) / SWEEP_DIR
-    log_path = _log_path(records, run_name(cfgs[0]))
+    log_path = run_log_path(records, run_name(cfgs[0]))
     _take_over_process(log_path, cores)
     return [dataclasses.asdict(o) for o in _train_population_locked(cfgs, records, sweep_id, cores, log_path)]
 
@@ -121,10 +121,10 @@ def _train_population_locked(
         todo: list[Config] = []
         for cfg in cfgs:
             name = run_name(cfg)
-            if not locks.enter_context(_run_lock(records, name)):
+            if not locks.enter_context(run_lock(records, name)):
                 outcomes[name] = Outcome(name, "busy", error="another process is training it")
                 continue
-            status = _read_status(runs.run_dir_for(cfg.out, cfg))
+            status = read_status(runs.run_dir_for(cfg.out, cfg))
             if status.get("state") == "done" and int(status.get("step") or 0) >= cfg.total_steps:
                 outcomes[name] = Outcome(name, "skipped", step=status.get("step"), last_eval=status.get("last_eval"))
                 continue
@@ -198,7 +198,7 @@ def _train_members(
         mode = "resume" if resume else ("restart" if run_dir.exists() and any(run_dir.iterdir()) else "fresh")
         modes.append(mode)
         (run_dir / ERROR_FILE).unlink(missing_ok=True)
-        reached.append(int(_read_status(run_dir).get("step") or 0))
+        reached.append(int(read_status(run_dir).get("step") or 0))
         log_event(
             records,
             "start",
@@ -211,9 +211,9 @@ def _train_members(
             cores=cores,
             **extra,
         )
-        if _log_path(records, name) != log_path:  # a member's own log points to the population's
+        if run_log_path(records, name) != log_path:  # a member's own log points to the population's
             _append_log_line(
-                _log_path(records, name),
+                run_log_path(records, name),
                 f"sweep {sweep_id}: {mode} {name} in a population of seeds {seeds}; its output is in {log_path}",
             )
     if not alone:
@@ -238,7 +238,7 @@ def _train_members(
     seconds = time.monotonic() - t0
     outcomes = []
     for name, run_dir, mode in zip(names, run_dirs, modes, strict=True):
-        status = _read_status(run_dir)
+        status = read_status(run_dir)
         log_event(records, "done", sweep=sweep_id, run=name, step=status.get("step"), seconds=round(seconds, 1))
         outcomes.append(Outcome(name, "done", mode, status.get("step"), status.get("last_eval"), None, seconds))
     return outcomes
@@ -263,7 +263,7 @@ def _member_end(
     """
     from dpsac.train import DivergenceError, Interrupted
 
-    status = _read_status(run_dir)
+    status = read_status(run_dir)
     state, step, last_eval = status.get("state"), status.get("step"), status.get("last_eval")
     if state == "done" and isinstance(e, DivergenceError):
         log_event(records, "done", sweep=sweep_id, run=name, step=step, seconds=round(seconds, 1))
@@ -280,9 +280,9 @@ def _member_end(
         mine = [part for part in parts if where in part]
         error = f"DivergenceError: {mine[0] if mine else f'run diverged at step {step}; diagnostics in {where}'}"
     run_dir.mkdir(parents=True, exist_ok=True)
-    where = f"in a population of seeds {seeds}, sweep {sweep_id}, {_now()}; its log: {log_path}"
+    where = f"in a population of seeds {seeds}, sweep {sweep_id}, {now()}; its log: {log_path}"
     if alone:  # a run alone: its log is its own, named after it
-        where = f"sweep {sweep_id}, {_now()}"
+        where = f"sweep {sweep_id}, {now()}"
     runs.atomic_write_bytes(run_dir / ERROR_FILE, f"{error}\n\nrun {name}, {where}\n\n{tb}".encode())
     log_event(records, "failed", sweep=sweep_id, run=name, step=step, error=error)
     return Outcome(name, "failed", mode, step, last_eval, error, seconds)
@@ -294,7 +294,7 @@ def _record_population_crash(cfgs: Sequence[Config], sweep_id: str, why: str) ->
     What it had finished (its end in this sweep's events), skipped (done) or left to another process stays so.
     """
     out = Path(cfgs[0].out)
-    log = _log_path(out / SWEEP_DIR, run_name(cfgs[0]))
+    log = run_log_path(out / SWEEP_DIR, run_name(cfgs[0]))
     ended = {
         e["run"]: e
         for e in read_events(out)
@@ -316,11 +316,11 @@ def _record_population_crash(cfgs: Sequence[Config], sweep_id: str, why: str) ->
     return outcomes
 
 
-def _record_unit_crash(unit: Sequence[Config], sweep_id: str, why: str) -> list[Outcome]:
+def record_unit_crash(unit: Sequence[Config], sweep_id: str, why: str) -> list[Outcome]:
     return [_record_crash(unit[0], sweep_id, why)] if len(unit) == 1 else _record_population_crash(unit, sweep_id, why)
 
 
-def _describe(o: Outcome) -> str:
+def describe_outcome(o: Outcome) -> str:
     ev = "" if o.last_eval is None else f", last eval {o.last_eval:.1f}"
     if o.result == "done":
         return f"done {o.name} ({o.mode}, step {o.step}{ev}, {o.seconds:.0f} s)"

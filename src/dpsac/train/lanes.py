@@ -1,0 +1,97 @@
+"""A lane: one seed of a population, with its task, replay buffer, random streams and current episode."""
+
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from dpsac import runs
+from dpsac.config import Config
+from dpsac.envs import EnvSource, make_env
+from dpsac.train.task_process import TaskProcess
+
+
+def episode_seed(seed: int, episode: int) -> int:
+    """Each training episode's reset seed: a resumed run's fresh episode is as reproducible as any other."""
+    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
+
+
+def stack(arrays: list[np.ndarray]) -> np.ndarray:
+    """The seeds' arrays along a new leading axis; one seed's is a view, not a copy."""
+    return arrays[0][None] if len(arrays) == 1 else np.stack(arrays)
+
+
+class Lane:
+    """One seed of the population: its task, buffer, random streams and episode, and the recorder of its run."""
+
+    record: runs.Recorder
+
+    def __init__(self, cfg: Config, run_dir: Path, source: EnvSource, on_device: bool) -> None:
+        from dpsac.buffer import ReplayBuffer
+
+        self.cfg, self.run_dir = cfg, run_dir
+        self.task: gym.Env | TaskProcess
+        if cfg.env_processes:
+            self.task = TaskProcess(source, cfg.seed)  # the training task; evaluation stays in this process
+            self.eval_env, self.spaces = make_env(source)
+        else:
+            self.task, self.spaces = make_env(source, cfg.seed)
+            # an instance serves training; evaluation gets its own copy, so episodes do not interleave
+            self.eval_env, _ = make_env(copy.deepcopy(self.task.unwrapped) if isinstance(source, gym.Env) else source)
+        self.act = np.zeros(0, np.float32)  # the action sent, until its outcome is received
+        # on_device: the contents go to the trainer's DeviceStore; this one keeps the slots and the generator
+        self.buffer = ReplayBuffer(cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim, cfg.seed, not on_device)
+        self.slot = 0  # where the last transition went
+        self.last: dict[str, Any] = {}  # the last transition, for the DeviceStore
+        self.warmup_rng = np.random.Generator(np.random.PCG64([cfg.seed, 1]))  # uniform warm-up actions
+        self.episode = 0  # training episodes started
+        self.last_eval: float | None = None
+        self.diverged = False  # stopped with divergence.json; the other seeds of a population go on
+        self.divergence = ""  # why, for the DivergenceError the run ends with
+        self.obs = np.zeros(0, np.float32)
+        self.ep_return, self.ep_length = 0.0, 0
+        self.window_returns: list[float] = []
+        self.window_lengths: list[int] = []
+
+    def warmup_action(self) -> np.ndarray:
+        """A uniform action in [-1, 1], as every step of the warm-up takes."""
+        return self.warmup_rng.uniform(-1.0, 1.0, self.spaces.act_dim).astype(np.float32)
+
+    def reset(self) -> None:
+        obs, _ = self.task.reset(seed=episode_seed(self.cfg.seed, self.episode))
+        self.obs = np.asarray(obs)
+        self.ep_return, self.ep_length = 0.0, 0
+
+    def send(self, act: np.ndarray) -> None:
+        """Start the step with ``act``: in the task's own process it runs while the other seeds' do."""
+        self.act = act
+        if isinstance(self.task, TaskProcess):
+            self.task.send(act)
+
+    def receive(self) -> None:
+        """Finish the step: store the transition, and start the next episode where this one ended."""
+        act = self.act
+        if isinstance(self.task, TaskProcess):
+            next_obs, rew, terminated, truncated = self.task.receive()
+        else:
+            next_obs, rew, terminated, truncated, _ = self.task.step(act)
+        scaled = float(rew) * self.cfg.reward_scale
+        self.slot = self.buffer.add(self.obs, act, scaled, next_obs, bool(terminated))
+        if not self.buffer.stored:
+            self.last = {"obs": self.obs, "act": act, "rew": scaled, "next_obs": next_obs, "terminated": terminated}
+        self.ep_return += float(rew)
+        self.ep_length += 1
+        self.obs = np.asarray(next_obs)
+        if terminated or truncated:
+            self.window_returns.append(self.ep_return)
+            self.window_lengths.append(self.ep_length)
+            self.episode += 1
+            self.reset()
+
+    def close(self) -> None:
+        self.task.close()
+        self.eval_env.close()

@@ -1,0 +1,343 @@
+"""The Trainer: Algorithm 1's loop of act, step, store, update, evaluate and checkpoint, for one seed or a
+population of seeds in lockstep."""
+
+from __future__ import annotations
+
+import logging
+import sys
+import time
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+
+from dpsac import runs
+from dpsac.buffer import FIELDS
+from dpsac.config import Config
+from dpsac.envs import EnvFactory, EnvSource
+from dpsac.evaluate import EVAL_COLUMNS
+from dpsac.train import checkpoints, health
+from dpsac.train.evaluation import bias_columns, evaluate
+from dpsac.train.lanes import Lane, stack
+from dpsac.train.signals import Interrupted
+from dpsac.train.step import Step, buffer_on_device
+
+log = logging.getLogger("dpsac")
+
+# Called with each evaluation's row; returning False stops the run (as Stable-Baselines3's callbacks do).
+EvalCallback = Callable[[dict[str, Any]], "bool | None"]
+
+
+class DivergenceError(RuntimeError):
+    """A loss, Q-value or temperature became non-finite; the run stopped and wrote diagnostics."""
+
+
+class Trainer:
+    """Trains a population of seeds (one seed is a single run) in lockstep; ``run()`` goes to ``total_steps``.
+
+    The seeds' networks are stacked along a leading axis and updated by one vmapped update; each seed has
+    its own task, buffer and random streams, and writes its own run directory exactly as a run alone would,
+    through its ``runs.Recorder``. Built by ``train_population()``.
+    """
+
+    def __init__(
+        self,
+        cfgs: Sequence[Config],
+        run_dirs: Sequence[Path],
+        resume: bool,
+        progress: bool,
+        env: gym.Env | EnvFactory | None = None,
+        callbacks: Sequence[EvalCallback] = (),
+    ) -> None:
+        import jax
+        import jax.numpy as jnp
+
+        from dpsac.agents import make_agent
+
+        self.cfg, self.progress, self.callbacks = cfgs[0], progress, list(callbacks)
+        cfg = self.cfg
+        source: EnvSource = cfg.env if env is None else env
+        on_device = buffer_on_device(cfg)
+        self.lanes = [Lane(c, d, source, on_device) for c, d in zip(cfgs, run_dirs, strict=True)]
+        self.spaces = self.lanes[0].spaces
+        self.stopped = False  # a callback asked to stop
+        self.signal: int | None = None  # a SIGTERM or SIGINT to honour at the end of the current step
+        self.agent = agent = make_agent(cfg, self.spaces)
+        keys = [jax.random.split(jax.random.PRNGKey(c.seed)) for c in cfgs]  # (init, acting) per seed
+        self.state = jax.vmap(agent.init)(jnp.stack([k[0] for k in keys]))
+        self.act_key = jnp.stack([k[1] for k in keys])
+        self.clock = runs.Clock()
+        self.update_start = max(cfg.exploration_steps or 0, cfg.batch_size)
+        self.step = Step(agent, cfg, len(self.lanes), on_device)
+        self.store = None
+        if on_device:
+            from dpsac.buffer import DeviceStore
+
+            self.store = DeviceStore(len(self.lanes), cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim)
+        batch_spec = {k: jax.ShapeDtypeStruct(*v) for k, v in self.lanes[0].buffer.batch_spec(cfg.batch_size).items()}
+        metric_shapes = jax.eval_shape(agent.update, self.step.lane_of(self.state, 0), batch_spec)[1]
+        self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
+        self.window = health.empty_window(self.metric_shapes, len(self.lanes))
+
+        if resume and (restored := checkpoints.restore(self.lanes, self.state, self.store, self.step.lane_of)):
+            self.state, self.act_key, self.clock = restored
+        population = [lane.cfg.seed for lane in self.lanes] if len(self.lanes) > 1 else None
+        eval_columns, progress_columns = self._eval_columns(), self._progress_columns()
+        for lane in self.lanes:
+            lane.record = runs.Recorder(
+                lane.cfg,
+                lane.run_dir,
+                eval_columns,
+                progress_columns,
+                update_start=self.update_start,
+                population=population,
+                purge_step=self.clock.step if resume else None,
+            )
+
+    def _eval_columns(self) -> list[str]:
+        from dpsac import bias
+
+        return EVAL_COLUMNS + (bias.columns(self.agent.k) if self.cfg.bias_episodes else [])
+
+    def _progress_columns(self) -> list[str]:
+        cols = ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length"]
+        for k, shape in self.metric_shapes.items():
+            cols += [k] if shape == () else [f"{k}_{i + 1}" for i in range(shape[0])]
+        return cols
+
+    def _live(self) -> list[tuple[int, Lane]]:
+        """The seeds still training (not diverged), with their index in the stacked state."""
+        return [(i, lane) for i, lane in enumerate(self.lanes) if not lane.diverged]
+
+    # --- the loop, in the order of Algorithm 1
+
+    def run(self) -> None:
+        cfg, clock = self.cfg, self.clock
+        for lane in self.lanes:
+            lane.record.status("running", clock, lane.last_eval)
+            lane.reset()
+        bar = _progress_bar(cfg.total_steps, clock.step, self.progress)
+        window_time, window_step, updates = clock.train_time, clock.step, 0  # the logging window so far
+        sampled = None  # the actions the last update's call sampled from the updated policy, for the next step
+        try:
+            live = self._live()
+            while clock.step < cfg.total_steps and live:
+                t0 = time.perf_counter()
+                acts = self._act(sampled)  # act: uniform in the warm-up, else the policy's
+                for i, lane in self._live():
+                    lane.send(acts[i])  # step every seed's task (in parallel, with env_processes)...
+                for _, lane in self._live():
+                    lane.receive()  # ...store the transition, and reset where the episode ended
+                clock.step += 1
+                learning = clock.step >= self.update_start
+                if learning and clock.compile_s is None:  # the first update compiles: timed apart
+                    t = time.perf_counter()
+                    sampled = self._update(learning)
+                    clock.compile_s = _block(self.state, t)
+                    log.info("compiled the update in %.1f s (reported apart from the speed)", clock.compile_s)
+                    t0 = time.perf_counter()
+                else:
+                    sampled = self._update(learning)  # update, and sample the next step's actions
+                clock.train_time += time.perf_counter() - t0
+                bar.update(1)
+
+                updates += cfg.updates_per_step if sampled is not None else 0
+                if clock.step % cfg.log_every == 0 or clock.step == cfg.total_steps:
+                    # speed over training time alone: evaluations, checkpoints and the compile are not in it
+                    sps = (clock.step - window_step) / max(clock.train_time - window_time, 1e-9)
+                    self._log_progress(sps, updates)
+                    bar.set_postfix_str(self._postfix(sps), refresh=False)
+                    window_time, window_step, updates = clock.train_time, clock.step, 0
+                if clock.step % cfg.eval_every == 0 or clock.step == cfg.total_steps:
+                    self._evaluate()
+                    bar.set_postfix_str(self._postfix(None), refresh=False)
+                halting = self.stopped or self.signal is not None  # a callback or a signal: checkpoint, then stop
+                if clock.step % cfg.checkpoint_every == 0 or clock.step == cfg.total_steps or halting:
+                    checkpoints.save(self._live(), self.state, self.act_key, self.store, clock, self.step.lane_of)
+                if self.stopped:
+                    log.info("stopped at step %d: a callback asked to", clock.step)
+                    break
+                if self.signal is not None:
+                    raise Interrupted(self.signal, clock.step)
+                live = self._live()
+            self._finish()
+        except (KeyboardInterrupt, Interrupted):
+            for _, lane in self._live():
+                lane.record.status("interrupted", clock, lane.last_eval)
+            raise
+        except DivergenceError:
+            raise
+        except BaseException as e:
+            for _, lane in self._live():
+                lane.record.status("failed", clock, lane.last_eval, error=f"{type(e).__name__}: {e}")
+            raise
+        finally:
+            bar.close()
+            for lane in self.lanes:
+                lane.record.close()
+                lane.close()
+
+    def _finish(self) -> None:
+        """The final policies and statuses; a seed that diverged ends the run with DivergenceError."""
+        policies = self.agent.policy_params(self.state)
+        for i, lane in self._live():
+            lane.record.policy(self.spaces, self.step.lane_of(policies, i), self.clock.step)
+            lane.record.status("stopped" if self.stopped else "done", self.clock, lane.last_eval)
+        diverged = [lane for lane in self.lanes if lane.diverged]
+        if diverged:
+            raise DivergenceError("; ".join(lane.divergence for lane in diverged))
+
+    def _act(self, sampled: Any) -> np.ndarray:
+        """This step's actions [S, A]: uniform in the warm-up, then the policy's; a seed whose action is
+        non-finite stops here (NaN parameters show first in the actions: the task never steps with them)."""
+        if self.clock.step < self.cfg.exploration_steps:  # type: ignore[operator]
+            return stack([lane.warmup_action() for lane in self.lanes])
+        if sampled is None:  # no update before this step (learning has not started)
+            obs = stack([lane.obs for lane in self.lanes])
+            sampled, self.act_key = self.step.explore(self.agent.policy_params(self.state), obs, self.act_key)
+        acts = np.asarray(sampled)
+        live = self._live()
+        if not np.all(np.isfinite(acts[[i for i, _ in live]])):
+            means = health.window_means(self.window, len(self.lanes))
+            for i, lane in live:
+                if not np.all(np.isfinite(acts[i])):
+                    self._diverge(lane, ["action", *health.non_finite(means[i], self.agent.sparse_metrics)], means[i])
+        return acts
+
+    def _update(self, learning: bool) -> Any:
+        """The step's transitions into the DeviceStore (if any) and, once learning, the update and the next
+        actions sampled from the updated policy; None before learning."""
+        obs = stack([lane.obs for lane in self.lanes])
+        if self.store is None:
+            if not learning:
+                return None
+            batch = self._sample()
+            self.state, self.window, sampled, self.act_key = self.step.update_and_act(
+                self.state, batch, self.window, obs, self.act_key
+            )
+            return sampled
+        assert self.step.insert is not None and self.step.gather_update_and_act is not None
+        # a diverged seed no longer steps: its last transition is written again where it already is
+        new = {f: stack([np.asarray(lane.last[f], np.float32) for lane in self.lanes]) for f in FIELDS}
+        slots = np.array([lane.slot for lane in self.lanes], np.int32)
+        self.store.arrays = self.step.insert(self.store.arrays, new, slots)  # in place: the store is donated
+        if not learning:
+            return None
+        self.state, self.window, sampled, self.act_key = self.step.gather_update_and_act(
+            self.state, self.store.arrays, self._sample_indices(), self.window, obs, self.act_key
+        )
+        return sampled
+
+    def _sample_indices(self) -> np.ndarray:
+        """Each seed's minibatch slots [S, B] ([S, U, B] with U updates per step), drawn as ``_sample`` draws."""
+        u, b = self.cfg.updates_per_step, self.cfg.batch_size
+        per_lane = [np.stack([lane.buffer.sample_indices(b) for _ in range(u)]) for lane in self.lanes]
+        return np.stack([p[0] if u == 1 else p for p in per_lane])
+
+    def _sample(self) -> dict[str, np.ndarray]:
+        """Each seed's minibatch, stacked [S, B, ...]; with U updates per step, U of them [S, U, B, ...]."""
+        u, b = self.cfg.updates_per_step, self.cfg.batch_size
+        per_lane = []
+        for lane in self.lanes:
+            draws = [lane.buffer.sample(b) for _ in range(u)]  # in the order U separate updates draw them
+            per_lane.append(draws[0] if u == 1 else {k: np.stack([d[k] for d in draws]) for k in draws[0]})
+        return {k: stack([p[k] for p in per_lane]) for k in per_lane[0]}
+
+    # --- what each event writes, through the lanes' recorders
+
+    def _log_progress(self, sps: float, updates: int) -> None:
+        means = health.window_means(self.window, len(self.lanes)) if updates else [{} for _ in self.lanes]
+        self.window = health.empty_window(self.metric_shapes, len(self.lanes))
+        for i, lane in self._live():
+            metrics = means[i]
+            returns, lengths = lane.window_returns, lane.window_lengths
+            row: dict[str, Any] = {
+                "step": self.clock.step,
+                "wall_time": round(self.clock.train_time, 3),
+                "sps": round(sps, 2),
+                "updates": updates,
+                "episodes": lane.episode,
+                "train_return": float(np.mean(returns)) if returns else "",
+                "train_length": float(np.mean(lengths)) if lengths else "",
+                **metrics,
+            }
+            lane.window_returns, lane.window_lengths = [], []
+            bad = health.non_finite(metrics, self.agent.sparse_metrics)
+            if bad:
+                self._diverge(lane, bad, metrics)
+            else:
+                lane.record.progress(row)
+
+    def _diverge(self, lane: Lane, bad: list[str], metrics: dict[str, float]) -> None:
+        """Stop a seed whose ``bad`` figures became non-finite: its ``divergence.json`` and status say so and its
+        last good checkpoint is kept; the other seeds of a population go on, and the run ends with
+        DivergenceError once they are done."""
+        lane.diverged = True
+        lane.divergence = lane.record.divergence(self.clock.step, bad, metrics)
+        lane.record.status("diverged", self.clock, lane.last_eval)
+        if len(self.lanes) > 1:  # the others go on; a run alone says it once, in the DivergenceError
+            log.error("seed %d: %s", lane.cfg.seed, lane.divergence)
+
+    def _evaluate(self) -> None:
+        rows = []
+        policies = self.agent.policy_params(self.state)
+        for i, lane in self._live():
+            t = time.perf_counter()
+            policy = self.step.lane_of(policies, i)
+            row, returns = evaluate(self.step, policy, lane, self.cfg, self.clock.step, self.clock.train_time)
+            if self.cfg.bias_episodes:
+                state = self.step.lane_of(self.state, i)
+                row.update(bias_columns(self.step, self.agent, state, lane, self.cfg, self.clock.step))
+            lane.last_eval = row["return_mean"]
+            lane.record.evaluation(row, float(np.std(returns)))
+            log.info(
+                "%sstep %d: eval return %.1f +- %.1f over %d episodes (%.1f s)",
+                f"seed {lane.cfg.seed}: " if len(self.lanes) > 1 else "",
+                self.clock.step,
+                lane.last_eval,
+                float(np.std(returns)),
+                len(returns),
+                time.perf_counter() - t,
+            )
+            lane.record.status("running", self.clock, lane.last_eval)
+            rows.append((lane, row))
+        # after every seed's evaluation, so that a stop leaves the whole population at this step
+        for lane, row in rows:
+            for callback in self.callbacks:
+                if callback({**row, "run_dir": lane.run_dir}) is False:
+                    self.stopped = True
+
+    def _postfix(self, sps: float | None) -> str:
+        # progress.csv's sps: environment steps per second of training time (evaluations and checkpoints left out)
+        parts = [] if sps is None else [f"{sps:.0f} steps/s training"]
+        evals = [lane.last_eval for _, lane in self._live() if lane.last_eval is not None]
+        if evals:
+            parts.append(f"eval {np.mean(evals):.1f}" + (f" (mean of {len(evals)} seeds)" if len(evals) > 1 else ""))
+        return ", ".join(parts)
+
+
+def _block(tree: Any, since: float) -> float:
+    """Seconds from ``since`` until ``tree``'s arrays are computed."""
+    import jax
+
+    jax.block_until_ready(tree)
+    return time.perf_counter() - since
+
+
+def _progress_bar(total: int, initial: int, enabled: bool) -> Any:
+    from tqdm import tqdm
+
+    # disable=None turns the bar off where stderr is not a terminal (CI logs, sweeps); the postfix gives
+    # progress.csv's sps, not tqdm's wall-clock rate
+    return tqdm(
+        total=total,
+        initial=initial,
+        unit="step",
+        dynamic_ncols=True,
+        smoothing=0.05,
+        disable=None if enabled else True,
+        file=sys.stderr,
+        bar_format="{l_bar}{bar}| {n_fmt}/{total_fmt} [{elapsed}<{remaining}{postfix}]",
+    )
