@@ -71,7 +71,7 @@ else
   E2E=(--warmup 1000 --steps 3000 --skip 500)          # 2,500 steps measured: ~10 s at 300 steps/s
   POP_ARGS=(--warmup 1000 --pop-steps 1500 --skip 500)  # 20 x 1,500 steps: ~15 s at 2,000 together
   OTHERS=(--warmup 1000 --steps 2000 --skip 500)
-  # dpsac bench's workers default JAX_PLATFORMS to cpu when it is unset (dpsac.bench._xla_threads), which
+  # dpsac bench's workers default JAX_PLATFORMS to cpu when it is unset (dpsac.bench.process.xla_threads), which
   # would hide the GPU from --device cuda; set, it is left alone
   export JAX_PLATFORMS=${JAX_PLATFORMS:-cuda,cpu}
 fi

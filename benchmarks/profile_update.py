@@ -71,7 +71,7 @@ def worker(algo: str, env_id: str, iters: int, threads: int, hlo_dir: str) -> di
     configure_threads(threads, "cpu")
     import jax
 
-    from dpsac.bench import HIDDEN, _matmul_peak, time_update, update_fixture, update_flops
+    from dpsac.bench import HIDDEN, matmul_peak, time_update, update_fixture, update_flops
 
     agent, state, batch = update_fixture(algo, env_id)
     compiled = jax.jit(agent.update, donate_argnums=0).lower(state, batch).compile()
@@ -98,7 +98,7 @@ def worker(algo: str, env_id: str, iters: int, threads: int, hlo_dir: str) -> di
     by_bin = dict.fromkeys(BINS, 0.0)
     for k, v in ms.items():
         by_bin[bins[k]] += v
-    layer_gflops = _matmul_peak(HIDDEN[0], 1_000)
+    layer_gflops = matmul_peak(HIDDEN[0], 1_000)
     return {
         "wall_ms": wall_ms,
         "floor_ms": update_flops(compiled) / (layer_gflops * 1e9) * 1e3,

@@ -13,7 +13,7 @@ if [ -z "${DPSAC_CACHE_DIR:-}" ]; then
   trap 'rm -rf "$DPSAC_CACHE_DIR"' EXIT
 fi
 export DPSAC_CACHE_DIR
-echo "== ruff"; .venv/bin/ruff check src tests benchmarks scripts && .venv/bin/ruff format --check src tests benchmarks scripts
+echo "== ruff"; .venv/bin/ruff check src tests benchmarks scripts experiments && .venv/bin/ruff format --check src tests benchmarks scripts experiments
 echo "== mypy"; .venv/bin/mypy
 # the documentation site, built where it leaves nothing in the work tree: a warning or a broken link fails it
 # (not --quiet: it hides the warnings, and --strict then passes)

@@ -9,7 +9,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from dpsac.bench import _matmul_peak, random_batch, time_update, update_flops
+from dpsac import bench
+from dpsac.bench import end_to_end, matmul_peak, random_batch, time_update, update, update_flops
 
 
 def test_time_update_runs_warmup_then_rounds_and_keeps_the_state() -> None:
@@ -29,7 +30,7 @@ def test_the_layer_rate_is_a_chain_of_real_matmuls() -> None:
     # a chain of 200 64x64 products in one program, in both input types: a rate no CPU of a few cores exceeds
     # (a chain XLA had folded away would report one far above it)
     for dtype in ("float32", "bfloat16"):
-        gflops = _matmul_peak(64, reps=200, dtype=dtype, rounds=2)
+        gflops = matmul_peak(64, reps=200, dtype=dtype, rounds=2)
         assert 0 < gflops < 5e3, (dtype, gflops)
 
 
@@ -53,15 +54,13 @@ def test_random_batch_has_the_shapes_of_a_minibatch() -> None:
 def test_rounds_take_each_ratio_within_its_round(monkeypatch: pytest.MonkeyPatch, capsys: Any) -> None:
     # the ratio of each round's pair, not the ratio of the medians (120 / 50 = 2.4 here): a host that slows
     # down between rounds weighs on both sides of a ratio alike; a failed measurement leaves its round out
-    from dpsac import bench
-
     ours = iter([100.0, 150.0, 120.0])
     theirs = iter([50.0, "failed: killed", 100.0])
-    monkeypatch.setattr(bench, "_ours", lambda *a, **k: {"sps": next(ours)})
+    monkeypatch.setattr(end_to_end, "ours", lambda *a, **k: {"sps": next(ours)})
     monkeypatch.setattr(
-        bench, "_run_worker", lambda *a, **k: (lambda v: v if isinstance(v, str) else {"sps": v})(next(theirs))
+        end_to_end, "run_worker", lambda *a, **k: (lambda v: v if isinstance(v, str) else {"sps": v})(next(theirs))
     )
-    monkeypatch.setattr(bench, "_installed", lambda lib: True)
+    monkeypatch.setattr(end_to_end, "installed", lambda lib: True)
     bench.main(["--only", "e2e", "--libs", "sac", "sb3-sac", "--rounds", "3"])
     out = capsys.readouterr().out
     assert "round 2: sb3 sac" in out and "failed: killed" in out
@@ -76,8 +75,6 @@ def test_update_rounds_summarise_each_process_against_its_own_floor(
 ) -> None:
     # each round's process measures its update and its floors together: a slow round is slow in both, and the
     # summary is the median over rounds of each process's own ratio
-    from dpsac import bench
-
     results = iter(
         [
             {"ms": 5.0, "flops": 4e8, "peak_gflops": 200.0, "layer_gflops": 100.0},  # floor 2 ms, layer rate 4 ms
@@ -85,7 +82,7 @@ def test_update_rounds_summarise_each_process_against_its_own_floor(
             "failed: killed",
         ]
     )
-    monkeypatch.setattr(bench, "_run_worker", lambda *a, **k: next(results))
+    monkeypatch.setattr(update, "run_worker", lambda *a, **k: next(results))
     bench.main(["--only", "update", "--libs", "sac", "--rounds", "3"])
     out = capsys.readouterr().out
     assert "round 3: sac        failed: killed" in out

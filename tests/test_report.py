@@ -455,12 +455,12 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
 
 
 def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path, tmp_path: Path) -> None:
-    """benchmarks/keep_runs.py: the records of finished runs only, no checkpoint, and the events once each."""
+    """experiments/keep_runs.py: the records of finished runs only, no checkpoint, and the events once each."""
     (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "checkpoint").mkdir()
     (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "checkpoint" / "buffer.bin").write_bytes(b"x" * 1000)
     (runs_dir / "Hopper-v5" / "sac" / "seed_0" / "progress.csv").write_text("step,alpha\n1000,0.2\n2000,0.17\n")
     dest = tmp_path / "kept"
-    script = Path(__file__).parents[1] / "benchmarks" / "keep_runs.py"
+    script = Path(__file__).parents[1] / "experiments" / "keep_runs.py"
     for _ in range(2):  # twice: a second call adds nothing
         out = subprocess.run([sys.executable, str(script), str(runs_dir), str(dest)], capture_output=True, text=True)
         assert out.returncode == 0, out.stderr
@@ -480,7 +480,7 @@ def test_keep_runs_copies_what_the_report_reads_of_finished_runs(runs_dir: Path,
 
 
 def test_training_metrics_tabulates_each_labels_progress_by_hand(tmp_path: Path) -> None:
-    """benchmarks/training_metrics.py: per label and step, the seeds' means of the progress.csv rows in the window
+    """experiments/training_metrics.py: per label and step, the seeds' means of the progress.csv rows in the window
     (an empty cell left out), and their mean ± S.D.; a run still training is left out; a bad column is one line."""
     rows: dict[int, list[tuple[int, float | str]]] = {
         0: [(4_000, 0.1), (5_000, 0.3), (10_000, 0.5)],
@@ -495,7 +495,7 @@ def test_training_metrics_tabulates_each_labels_progress_by_hand(tmp_path: Path)
             (d / "progress.csv").write_text("step,alpha\n" + lines)
     unfinished = write_run(tmp_path, "Hopper-v5", "sac", 2, [(5_000, 99.0)], state="running", total=10_000)
     (unfinished / "progress.csv").write_text("step,alpha\n5000,9.0\n")
-    script = Path(__file__).parents[1] / "benchmarks" / "training_metrics.py"
+    script = Path(__file__).parents[1] / "experiments" / "training_metrics.py"
     args = [sys.executable, str(script), str(tmp_path), "--steps", "5000", "10000", "--window", "2000"]
     out = subprocess.run([*args, "--metrics", "alpha"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
@@ -512,7 +512,7 @@ def test_training_metrics_tabulates_each_labels_progress_by_hand(tmp_path: Path)
 
 @pytest.mark.slow  # three reports: about 10 s
 def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_path: Path) -> None:
-    """benchmarks/parity_pool.py: seeds 0-2 in one report and 3-4 in another, pooled from their summary.json,
+    """experiments/parity_pool.py: seeds 0-2 in one report and 3-4 in another, pooled from their summary.json,
     give the numbers one report of all five gives (the means, S.D., IQMs, ratio and exact permutation p)."""
     a_vals = [100.0, 200.0, 300.0, 400.0, 1000.0]
     b_vals = [110.0, 190.0, 310.0, 390.0, 500.0]
@@ -525,7 +525,7 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
                 write_run(tmp_path / name, env, "sb3-sac", seed, [(50_000, b / 3), (100_000, b)], total=100_000)
         args = ["report", str(tmp_path / name), "--out", str(tmp_path / f"{name}-report"), "--budgets", "100000"]
         assert main([*args, "--compare", "sac:sb3-sac", "--bootstrap-reps", "200"]) == 0
-    script = Path(__file__).parents[1] / "benchmarks" / "parity_pool.py"
+    script = Path(__file__).parents[1] / "experiments" / "parity_pool.py"
     summaries = [str(tmp_path / f"{name}-report" / "summary.json") for name in ("first", "second")]
     out = subprocess.run([sys.executable, str(script), *summaries], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr

@@ -265,7 +265,7 @@ def _ci(t: tuple[float, float, float]) -> str:
 
 
 def ratio(c: Comparison) -> str:
-    """The IQM ratio with its interval, as compare.md and benchmarks/parity_pool.py print it."""
+    """The IQM ratio with its interval, as compare.md and experiments/parity_pool.py print it."""
     return f"{c.iqm_ratio:.2f} [{c.iqm_ratio_ci[0]:.2f}, {c.iqm_ratio_ci[1]:.2f}]"
 
 

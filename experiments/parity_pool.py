@@ -1,6 +1,6 @@
 """The parity comparison over the seeds of several reports pooled: each seed's return at the reports' last budget.
 
-    python benchmarks/parity_pool.py docs/parity/summary.json docs/parity/hopper-sac-seeds-5-8/summary.json
+    python experiments/parity_pool.py docs/parity/summary.json docs/parity/hopper-sac-seeds-5-8/summary.json
 
 Each summary.json (written by ``dpsac report``) holds, in its ``aggregate`` section, every seed's normalised score
 on every task at the step the aggregate reads (the last budget all curves reach); undoing the normalisation

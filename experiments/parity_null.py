@@ -1,8 +1,8 @@
 """How often the parity target's IQM ratio falls below 0.9 when there is no difference at all.
 
-    python benchmarks/parity_null.py ~/parity/runs/report-root [--budgets 50000 100000]
+    python experiments/parity_null.py ~/parity/runs/report-root [--budgets 50000 100000]
 
-The root is what ``dpsac report`` reads (``benchmarks/parity.sh`` links the complete dpsac/SB3 pairs into
+The root is what ``dpsac report`` reads (``experiments/parity.sh`` links the complete dpsac/SB3 pairs into
 <OUT>/report-root), read the same way. For each task, algorithm and budget, the runs of dpsac and SB3 are pooled
 and split into two groups of the observed sizes in every way there is (252 ways for 5 seeds against 5): if both
 implementations learned alike, each split is as likely as the one observed. Printed: the observed IQM ratio

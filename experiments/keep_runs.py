@@ -1,6 +1,6 @@
 """Copy what the report reads of every finished run under SRC into DEST, to be committed beside a study.
 
-    python benchmarks/keep_runs.py ~/parity/runs docs/parity/runs
+    python experiments/keep_runs.py ~/parity/runs docs/parity/runs
 
 A run directory is mostly its checkpoint (the replay buffer: megabytes); once the run is done, the report needs
 only its config.json, status.json and eval.csv (``dpsac.report.load.RECORD_FILES``), a few kilobytes, and the

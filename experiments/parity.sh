@@ -3,13 +3,13 @@
 # each evaluated by dpsac's protocol, one run per core, task after task; then the report, with compare.md: each
 # dpsac agent against SB3's on each task at each budget (the difference of the means with its bootstrap interval);
 # $OUT/report-window/compare.md the same with each seed scored by the mean of its last five evaluations.
-#   bash benchmarks/parity.sh [OUT]        runs under OUT (default: ~/dpsac-parity), results in $OUT/report
+#   bash experiments/parity.sh [OUT]       runs under OUT (default: ~/dpsac-parity), results in $OUT/report
 # Rerun the same command to go on after an interruption: finished runs are skipped, the others (dpsac's and SB3's)
 # resume from their checkpoints. Settings, by environment variable:
 #   TASKS (Hopper-v5 Walker2d-v5), ALGOS (sac td3), SEEDS (0 1 2 3 4), STEPS (100000), WORKERS (one per core),
 #   BUDGETS (50000 100000: the steps the parity table reads), DPSAC (the dpsac command, default: .venv's),
 #   RECORDS (a folder, for example docs/parity/runs: the records of every finished run are copied there, by
-#   benchmarks/keep_runs.py, and the report reads its runs from there, so seeds run in earlier sessions, whose
+#   experiments/keep_runs.py, and the report reads its runs from there, so seeds run in earlier sessions, whose
 #   run directories are gone, stay in it).
 # Needs the [bench] extra: pip install -e '.[dev,bench]' (torch's CPU build: pip install torch==2.13.0 first).
 set -euo pipefail
@@ -35,7 +35,7 @@ for task in $TASKS; do
 done
 src="$OUT"
 if [ -n "${RECORDS:-}" ]; then
-  "${PYTHON:-.venv/bin/python}" benchmarks/keep_runs.py "$OUT" "$RECORDS"
+  "${PYTHON:-.venv/bin/python}" experiments/keep_runs.py "$OUT" "$RECORDS"
   src="$RECORDS"
 fi
 src=$(realpath "$src")

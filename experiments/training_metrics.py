@@ -1,13 +1,13 @@
 """What the runs under RUNS did in training, label by label: their progress.csv metrics at a few steps.
 
-    python benchmarks/training_metrics.py docs/parity/runs --task Hopper-v5 --steps 10000 25000 50000 100000
+    python experiments/training_metrics.py docs/parity/runs --task Hopper-v5 --steps 10000 25000 50000 100000
 
 Evaluations say how well two implementations learn; this says whether they train alike on the way: for each
 label (dpsac's ``sac``, SB3's ``sb3-sac``, ...) and each metric (the temperature, SAC's entropy, the critics' and
 the policy's losses: the columns dpsac and SB3's runs share), every seed's mean over the progress.csv rows in
 (step - window, step], and their mean and S.D. over seeds, beside each seed's evaluation return at that step.
 One line per label and step, with the seeds' values in seed order; the runs need only their records
-(``benchmarks/keep_runs.py`` keeps progress.csv).
+(``experiments/keep_runs.py`` keeps progress.csv).
 """
 
 from __future__ import annotations

@@ -2,12 +2,12 @@
 # The overestimation study, one command: SAC against DP-SAC with both selection rules (min-logp, as the paper's
 # formulas print it; max-logp, as its words say), the bias diagnostic on (docs/bias.md), one run per core, task
 # after task; then the report (bias.md, bias.png and the returns) into $OUT/report.
-#   bash benchmarks/overestimation.sh [OUT]     runs under OUT (default: ~/dpsac-overestimation)
+#   bash experiments/overestimation.sh [OUT]    runs under OUT (default: ~/dpsac-overestimation)
 # Rerun the same command to go on after an interruption: finished runs are skipped, the others resume from their
 # checkpoints. Settings, by environment variable:
 #   TASKS (Walker2d-v5 Hopper-v5), SEEDS (10 11 12 13 14), STEPS (100000), BIAS_EPISODES (5), WORKERS (one per core),
 #   BUDGETS (50000 100000), DPSAC (the dpsac command, default: .venv's), RECORDS (a folder, for example
-#   docs/overestimation/runs: the records of every finished run are copied there, by benchmarks/keep_runs.py,
+#   docs/overestimation/runs: the records of every finished run are copied there, by experiments/keep_runs.py,
 #   and the report reads its runs from there, so that seeds run in earlier sessions stay in it).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -37,7 +37,7 @@ for task in $TASKS; do
 done
 src="$OUT"
 if [ -n "${RECORDS:-}" ]; then
-  "${PYTHON:-.venv/bin/python}" benchmarks/keep_runs.py "$OUT" "$RECORDS"
+  "${PYTHON:-.venv/bin/python}" experiments/keep_runs.py "$OUT" "$RECORDS"
   src="$RECORDS"
 fi
 # shellcheck disable=SC2086  # BUDGETS is a list
