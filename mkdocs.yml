@@ -16,13 +16,17 @@ theme:
 nav:
   - Home: index.md
   - Getting started: getting-started.md
+  - Results:
+      - "The study's plan": study/plan.md
   - The algorithm:
       - What DP-SAC changes: algorithm.md
+      - The specification: specification.md
       - The paper's ambiguities: ambiguities.md
   - Training: training.md
   - Using a trained agent: using.md
   - Experiments:
       - Sweeps and reports: experiments.md
+      - "The paper's grid on your cluster": cluster.md
       - A scaled reproduction: reproduction/README.md
       - "Measuring overestimation: the bias diagnostic": bias.md
       - "The overestimation study": overestimation/README.md
@@ -35,8 +39,13 @@ nav:
       - Python API: api.md
   - Contributing: contributing.md
 
-# pages written by `dpsac report`, linked from the reproduction's page
+# each study's full record, linked from its summary page; then the pages written by `dpsac report`, linked
+# from the studies' pages
 not_in_nav: |
+  /speed-appendix.md
+  /reproduction/appendix.md
+  /parity/appendix.md
+  /overestimation/appendix.md
   /reproduction/table.md
   /reproduction/aggregate.md
   /parity/table.md

@@ -37,7 +37,7 @@ def add_config_arguments(parser: argparse.ArgumentParser) -> None:
     groups = {
         "run": parser.add_argument_group("the run"),
         "table1": parser.add_argument_group("Table 1 hyperparameters (SAC, DP-SAC, TD3)"),
-        "sac": parser.add_argument_group("SAC and DP-SAC (SPEC.md ambiguities A1-A4)"),
+        "sac": parser.add_argument_group("SAC and DP-SAC (ambiguities A1-A4 of docs/specification.md)"),
         "td3": parser.add_argument_group("TD3"),
     }
     group_of = {"actor_lr": "table1", "init_alpha": "sac", "exploration_noise": "td3"}

@@ -1,4 +1,4 @@
-"""Pure functions, one equation each (Algorithm 1 of SPEC.md; TD3's paper for the td3_ ones).
+"""Pure functions, one equation each (Algorithm 1 of docs/specification.md; TD3's paper for the td3_ ones).
 
 Shapes: B transitions, K policy members, M (= 2) critic members. An agent's update arranges these
 calls and holds no math of its own.
