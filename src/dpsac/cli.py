@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import logging
 import sys
 import types
@@ -14,10 +13,16 @@ from pathlib import Path
 from typing import Any, Literal, NoReturn, get_args, get_origin
 
 from dpsac import __version__
+from dpsac.commands import (
+    EXIT_BAD_INPUT,
+    cmd_eval,
+    cmd_export,
+    cmd_report,
+    cmd_sweep,
+    cmd_train,
+)
 from dpsac.config import ALGOS, IMPLS, Config, ConfigError
 from dpsac.export import FORMATS as EXPORT_FORMATS
-
-EXIT_BAD_INPUT, EXIT_DIVERGED = 2, 3
 
 
 def _flag(name: str) -> str:
@@ -348,177 +353,6 @@ def _setup_logging(quiet: bool) -> None:
     logger.propagate = False
 
 
-def cmd_train(ns: argparse.Namespace) -> int:
-    from dpsac.runs import CheckpointWriteError
-    from dpsac.train import DivergenceError, Interrupted, train_population
-
-    cfg = config_from_args(ns)
-    if ns.seeds is not None and getattr(ns, "seed_given", cfg.seed != 0):
-        raise ConfigError(f"--seed {cfg.seed} and --seeds {' '.join(map(str, ns.seeds))} conflict: give one")
-    try:
-        run_dirs = train_population(
-            cfg,
-            [cfg.seed] if ns.seeds is None else ns.seeds,
-            resume=ns.resume,
-            overwrite=ns.overwrite,
-            progress=not ns.no_progress,
-        )
-    except DivergenceError as e:
-        print(f"dpsac: {e}", file=sys.stderr)
-        return EXIT_DIVERGED
-    except CheckpointWriteError as e:
-        print(f"dpsac: {e}", file=sys.stderr)
-        return 1
-    except Interrupted as e:
-        print(f"dpsac: {e}", file=sys.stderr)
-        return 128 + e.signum
-    except KeyboardInterrupt:
-        print("dpsac: interrupted; continue the run with the same command and --resume", file=sys.stderr)
-        return 130
-    print("\n".join(map(str, run_dirs)))
-    return 0
-
-
-def cmd_eval(ns: argparse.Namespace) -> int:
-    import numpy as np
-
-    from dpsac.envs import _make_raw, check_spaces
-    from dpsac.evaluate import eval_seed, run_episodes
-    from dpsac.policy import load_policy
-
-    if ns.episodes <= 0:
-        raise ConfigError(f"episodes={ns.episodes} is invalid: must be a positive integer")
-    if not ns.run_dir.is_dir():
-        raise ConfigError(f"run_dir={str(ns.run_dir)!r} is invalid: not a directory")
-    policy = load_policy(ns.run_dir)
-    env_id = policy.meta["env"]
-    if ns.video is not None:
-        from dpsac import video
-
-        video.check_path(ns.video)
-        env = video.render_env(env_id, ns.video_size)
-    else:
-        env = _make_raw(env_id)
-    spaces = check_spaces(env_id, env)
-    if (spaces.obs_dim, spaces.act_dim) != (policy.meta["obs_dim"], policy.meta["act_dim"]):
-        raise ConfigError(f"the policy in {str(ns.run_dir)!r} does not fit {env_id}'s spaces")
-    seed = ns.seed
-    if seed is None:
-        cfg_path = ns.run_dir / "config.json"
-        run_seed = json.loads(cfg_path.read_text())["config"]["seed"] if cfg_path.exists() else 0
-        seed = eval_seed(run_seed)
-    if ns.video is not None:
-        with video.record(env, ns.video) as recorder:
-            returns, lengths = run_episodes(policy, recorder, ns.episodes, seed)
-    else:
-        returns, lengths = run_episodes(policy, env, ns.episodes, seed)
-    result = {
-        "run_dir": str(ns.run_dir),
-        "env": env_id,
-        "step": policy.meta.get("step"),
-        "episodes": ns.episodes,
-        "return_mean": float(np.mean(returns)),
-        "return_std": float(np.std(returns)),
-        "returns": returns,
-        "lengths": lengths,
-        **({"video": str(ns.video), "frames": recorder.frames} if ns.video is not None else {}),
-    }
-    if ns.json:
-        print(json.dumps(result))
-    else:
-        for i, (r, n) in enumerate(zip(returns, lengths, strict=True)):
-            print(f"episode {i + 1}: return {r:.2f}, length {n}")
-        print(
-            f"{env_id} {policy.meta['algo']} (step {policy.meta.get('step')}): return "
-            f"{result['return_mean']:.2f} +- {result['return_std']:.2f} over {ns.episodes} episodes"
-        )
-        if ns.video is not None:
-            print(f"video: {ns.video} ({recorder.frames} frames)")
-    return 0
-
-
-def cmd_export(ns: argparse.Namespace) -> int:
-    from dpsac.export import export
-
-    path, description = export(ns.run_dir, ns.format, ns.out, ns.member)
-    print(f"{path}\n{description}")
-    return 0
-
-
-def _slurm_options(ns: argparse.Namespace) -> Any:
-    """SlurmOptions from the --slurm-* flags and --wait, or None where none was given (and not --backend slurm)."""
-    from dpsac.sweep.slurm import SlurmOptions, parse_option
-
-    given = [ns.slurm_partition, ns.slurm_time, ns.slurm_mem, ns.slurm_array_parallelism, ns.slurm_option, ns.wait]
-    if ns.backend != "slurm" and not any(v for v in given):
-        return None
-    return SlurmOptions(
-        partition=ns.slurm_partition,
-        time=ns.slurm_time or SlurmOptions.time,
-        mem=ns.slurm_mem,
-        array_parallelism=ns.slurm_array_parallelism,
-        options=dict(parse_option(o) for o in ns.slurm_option),
-        wait=ns.wait,
-    )
-
-
-def cmd_sweep(ns: argparse.Namespace) -> int:
-    from dpsac import sweep
-
-    if ns.status is not None:
-        print(sweep.format_status(sweep.statuses(ns.status)))
-        return 0
-    plan = sweep.plan(
-        out=ns.out,
-        algos=ns.algos,
-        envs=ns.envs,
-        seeds=ns.seeds,
-        preset=ns.preset,
-        overrides=sweep.parse_overrides(ns.overrides),
-        variants=[sweep.parse_variant(v) for v in ns.variants],
-        impls=ns.impls,
-        cpus_per_run=ns.cpus_per_run,
-        population=ns.population,
-    )
-    where = dict(
-        backend=ns.backend,
-        workers=ns.workers,
-        address=ns.address,
-        gpus_per_run=ns.gpus_per_run,
-        slurm=_slurm_options(ns),
-    )
-    sweep.check_backend(**where)
-    if ns.dry_run:
-        print(sweep.describe(plan))
-        return 0
-    result = sweep.run(plan, **where)
-    print(result.summary())
-    return result.exit_code
-
-
-def cmd_report(ns: argparse.Namespace) -> int:
-    from dpsac.report import ReportOptions, make_report, parse_scores
-    from dpsac.report.compare import parse_pairs
-
-    options = ReportOptions(
-        bootstrap_band=ns.bootstrap_band,
-        reps=ns.bootstrap_reps,
-        budgets=tuple(ns.budgets),
-        random_scores=parse_scores("random", ns.random_scores),
-        reference_scores=parse_scores("reference", ns.reference_scores),
-        seed=ns.seed,
-        compare=tuple(parse_pairs(ns.compare)),
-        compare_window=ns.compare_window,
-    )
-    summary = make_report(ns.runs, ns.out, options)
-    for warning in summary["provenance"]["warnings"]:
-        print(f"warning: {warning}", file=sys.stderr)
-    for note in summary["notes"] + summary["aggregate_notes"] + summary["compare_notes"]:
-        print(f"note: {note}", file=sys.stderr)
-    print(f"{ns.out}: " + ", ".join(summary["files"]))
-    return 0
-
-
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = list(sys.argv[1:] if argv is None else argv)
@@ -528,7 +362,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     _setup_logging(getattr(ns, "quiet", False))
     try:
         if ns.command == "train":
-            return cmd_train(ns)
+            return cmd_train(ns, config_from_args(ns))
         if ns.command == "export":
             return cmd_export(ns)
         if ns.command == "sweep":
