@@ -327,10 +327,24 @@ def test_compare_window_scores_each_seed_by_the_mean_of_its_last_evaluations(tmp
     assert c["a_stat"]["mean"] == pytest.approx(251.0) and c["b_stat"]["mean"] == pytest.approx(200.0)
     assert c["mean_difference"]["point"] == pytest.approx(51.0) and c["verdict"] == "SAC ahead"
     assert "mean of its evaluations in (step - 50k, step]" in (out / "compare.md").read_text()
+    # the aggregate scores each run the same way: its window's mean, normalised
+    agg = summary["aggregate"]
+    norm = agg["normalisers"]["Hopper-v5"]
+    scale = norm["reference"] - norm["random"]
+    assert agg["window"] == 50_000 and "in (step - 50k, step]" in (out / "aggregate.md").read_text()
+    assert [s for (s,) in agg["labels"]["sac"]["scores"]] == pytest.approx(
+        [(250.0 + s - norm["random"]) / scale for s in range(3)]
+    )
+    assert [s for (s,) in agg["labels"]["sb3-sac"]["scores"]] == pytest.approx([(200.0 - norm["random"]) / scale] * 3)
     # without the window, the one evaluation at 100k: 301 against 0
     assert main([*args, "--bootstrap-reps", "200"]) == 0
-    (c,) = json.loads((out / "summary.json").read_text())["comparisons"]
+    summary = json.loads((out / "summary.json").read_text())
+    (c,) = summary["comparisons"]
     assert c["a_stat"]["mean"] == pytest.approx(301.0) and c["b_stat"]["mean"] == pytest.approx(0.0)
+    assert summary["aggregate"]["window"] == 0
+    assert [s for (s,) in summary["aggregate"]["labels"]["sac"]["scores"]] == pytest.approx(
+        [(300.0 + s - norm["random"]) / scale for s in range(3)]
+    )
 
 
 def test_compare_window_must_not_be_negative(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -388,6 +402,8 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
     assert sac["budgets"]["50000"]["bias_norm"]["mean"] == pytest.approx(0.4)  # (20 + 40 + 60) / 3 / 100
     assert sac["budgets"]["50000"]["bias_implied_entropy"]["mean"] == pytest.approx(140.0 - 90.0)
     assert sac["curve"]["bias_q_min"] == pytest.approx([140.0, 200.0])
+    # bias.png's scale: the mean |realised return| over every probe of the task, every label and seed: 100 and 200
+    assert summary["bias_scales"] == {"Walker2d-v5": pytest.approx(150.0)}
     dpsac = _group(summary, "Walker2d-v5", "dpsac")["bias"]
     assert dpsac["seeds"] == [0, 1] and dpsac["budgets"]["100000"]["bias"]["mean"] == pytest.approx(-85.0)
     assert "bias" not in _group(summary, "Walker2d-v5", "td3")
@@ -577,3 +593,37 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
     assert missing.returncode != 0 and "has no evaluation at --step 60000" in missing.stderr
     bad = subprocess.run([sys.executable, str(script), summaries[0], "--value", "Hopper-v5:sac=3"], capture_output=True)
     assert bad.returncode != 0 and b"--value 'Hopper-v5:sac=3' is invalid: give TASK:LABEL:SEED=RETURN" in bad.stderr
+
+
+def test_runs_made_under_other_versions_locks_or_cpus_are_warned_of(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The report names each numeric package whose version differs between the runs, a second lock, and a second
+    kind of CPU (its instruction sets, or that a record has none), and says nothing where the runs agree."""
+    root = tmp_path / "runs"
+    isa = ["avx", "avx2", "fma"]
+    for seed in range(3):
+        d = write_run(root, "Hopper-v5", "sac", seed, [(1000, 1.0)], total=1000)
+        config = json.loads((d / "config.json").read_text())
+        config["versions"].update({"jax": "0.10.2", "mujoco": "4.2.0" if seed == 2 else "4.1.0", "numpy": "2.4.6"})
+        config["lock"] = {"sha256": "ab" * 32, "header": "", "differences": {}}
+        config["hardware"]["cpu_isa"] = isa
+        (d / "config.json").write_text(json.dumps(config))
+    out = tmp_path / "report"
+    assert main(["report", str(root), "--out", str(out), "--bootstrap-reps", "50"]) == 0
+    assert json.loads((out / "summary.json").read_text())["provenance"]["warnings"] == [
+        "the runs were made under different mujoco versions: 4.1.0 (2 runs), 4.2.0 (1 run)"
+    ]
+    assert "warning: the runs were made under different mujoco versions" in capsys.readouterr().err
+    d = write_run(root, "Hopper-v5", "sac", 3, [(1000, 1.0)], total=1000)  # an older record: no lock, no ISA
+    assert main(["report", str(root), "--out", str(out), "--bootstrap-reps", "50"]) == 0
+    warnings = json.loads((out / "summary.json").read_text())["provenance"]["warnings"]
+    assert warnings == [
+        "the runs were made under different jax versions: 0.10.2 (3 runs), not recorded (1 run)",
+        "the runs were made under different mujoco versions: 4.1.0 (2 runs), 4.2.0 (1 run), not recorded (1 run)",
+        "the runs were made under different numpy versions: 2.4.6 (3 runs), not recorded (1 run)",
+        "the runs were installed from different locks: abababababab (3 runs), no lock (1 run)",
+        "the runs ran on different CPUs: Some CPU (avx avx2 fma) (3 runs), Some CPU (instruction sets not recorded) "
+        "(1 run); the same seed gives the same run only with the same versions on the same kind of CPU",
+    ]
+    assert "**Warning**: the runs ran on different CPUs" in (out / "table.md").read_text()

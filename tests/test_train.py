@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import subprocess
@@ -13,6 +14,7 @@ import pytest
 from safetensors.numpy import load_file
 
 from dpsac import Config, ConfigError, load_policy, train
+from dpsac.runs import CPU_ISA, LOCK_FILE
 from dpsac.train import EVAL_COLUMNS
 
 from helpers import SHORT, read_rows, short_run, without
@@ -58,6 +60,12 @@ def test_run_directory_is_complete(runs_root: Path, algo: str) -> None:
     assert cfg["derived"]["target_entropy"] == -3 and cfg["derived"]["polyak"] == pytest.approx(0.995)
     assert cfg["versions"]["jax"] and cfg["versions"]["mujoco"] and cfg["versions"]["dpsac"]
     assert cfg["hardware"]["cpu_count"] >= 1 and cfg["hardware"]["jax_backend"] == "cpu"
+    # the instruction sets XLA compiles for, as the CPU lists them, and the lock the environment holds
+    flags = next(ln for ln in Path("/proc/cpuinfo").read_text().splitlines() if ln.startswith("flags")).split()
+    assert cfg["hardware"]["cpu_isa"] == [f for f in CPU_ISA if f in flags] and cfg["hardware"]["accelerators"] == []
+    lock_text = (Path(sys.prefix) / LOCK_FILE).read_text()
+    assert cfg["lock"]["sha256"] == hashlib.sha256(lock_text.encode()).hexdigest()
+    assert cfg["lock"]["differences"] == {} and cfg["lock"]["header"].startswith("# dpsac's development lock")
     assert "git_commit" in cfg and isinstance(cfg["command"], list)
     assert Config.from_dict(cfg["config"]).algo == algo  # the saved config loads back
 

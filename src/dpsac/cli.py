@@ -329,8 +329,8 @@ def _add_report_parser(sub: Any) -> None:
         type=int,
         default=0,
         metavar="STEPS",
-        help="score each seed in compare.md by the mean of its evaluations in (budget - STEPS, budget], less at "
-        "the mercy of one evaluation's noise (default: 0, the one evaluation at the budget)",
+        help="score each seed in compare.md and aggregate.md by the mean of its evaluations in (budget - STEPS, "
+        "budget], less at the mercy of one evaluation's noise (default: 0, the one evaluation at the budget)",
     )
     rp.add_argument("--seed", type=int, default=0, help="seed of the bootstraps (default: 0)")
 

@@ -28,7 +28,15 @@ from typing import Any
 
 from dpsac.config import ConfigError
 from dpsac.report.aggregate import aggregate
-from dpsac.report.bias import bias_compare, bias_groups, bias_markdown, bias_sections, bias_summary, plot_bias
+from dpsac.report.bias import (
+    bias_compare,
+    bias_groups,
+    bias_markdown,
+    bias_sections,
+    bias_summary,
+    plot_bias,
+    task_scales,
+)
 from dpsac.report.compare import compare, compare_markdown
 from dpsac.report.figures import colours, plot_aggregate, plot_curves
 from dpsac.report.load import RunData, load_runs, read_provenance
@@ -230,7 +238,9 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
         "Each evaluation is the mean return of the run's deterministic evaluation episodes (eval.csv).",
         *provenance_lines(provenance := read_provenance(runs_dir, all_runs)),
     ]
-    agg, agg_notes = aggregate(groups, options.random_scores, options.reference_scores, options.reps, options.seed)
+    agg, agg_notes = aggregate(
+        groups, options.random_scores, options.reference_scores, options.reps, options.seed, options.compare_window
+    )
 
     out.mkdir(parents=True, exist_ok=True)
     bands = (
@@ -297,6 +307,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             "aggregate_notes": agg_notes,
             "comparisons": [c.to_dict() for c in comparisons],
             "compare_notes": compare_notes,
+            "bias_scales": task_scales(bgroups),
             "bias_comparisons": [c.to_dict() for c in bias_comparisons],
             "bias_compare_notes": bias_compare_notes,
             "files": [*files, "summary.json"],

@@ -9,6 +9,7 @@ evaluation step every seed of every label on that task reached, so that no label
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import itertools
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
@@ -17,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from dpsac.config import ConfigError, task_name
-from dpsac.report.stats import Group, display, fmt_steps, label_order
+from dpsac.report.stats import Group, display, fmt_steps, label_order, window_mask
 
 # D4RL's random-policy and expert returns for these tasks (its REF_MIN_SCORE / REF_MAX_SCORE; Fu et al., 2020),
 # measured on the -v2 tasks. For the -v5 tasks they are a common scale, not an exact one (SPEC A6): pass your
@@ -52,11 +53,13 @@ class Aggregate:
     profiles: dict[str, np.ndarray]  # label -> [thresholds] fraction of runs above each
     profile_cis: dict[str, np.ndarray]  # label -> [2, thresholds]
     reps: int
+    window: int = 0  # each score the mean of the run's evaluations in (step - window, step]; 0: the one at step
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "tasks": list(self.tasks),
             "steps": self.steps,
+            "window": self.window,
             "normalisers": {t: vars(n) for t, n in self.normalisers.items()},
             "reps": self.reps,
             "labels": {
@@ -123,8 +126,13 @@ def aggregate(
     reference_scores: Mapping[str, float],
     reps: int,
     seed: int = 0,
+    window: int = 0,
 ) -> tuple[Aggregate | None, list[str]]:
-    """The rliable statistics, or None with the reason in the notes when too little is comparable."""
+    """The rliable statistics, or None with the reason in the notes when too little is comparable.
+
+    Each run's score on a task is its return at the last step all the task's curves reach; with ``window`` > 0,
+    the mean of its evaluations in (step - window, step] (as ``compare``'s window).
+    """
     groups = [g for g in groups if g.has_curve]
     labels = sorted({g.label for g in groups}, key=label_order)
     envs = sorted({g.env for g in groups})
@@ -168,9 +176,11 @@ def aggregate(
         cols = []
         for env in tasks:
             g = by_key[(env, lb)]
-            at = int(np.searchsorted(g.steps, steps[env]))
             rows = [g.seeds.index(s) for s in seeds[lb]]
-            cols.append(norms[env](g.values[rows, at]))
+            if window:
+                cols.append(norms[env](g.values[rows][:, window_mask(g.steps, steps[env], window)].mean(axis=1)))
+            else:
+                cols.append(norms[env](g.values[rows, int(np.searchsorted(g.steps, steps[env]))]))
         scores[lb] = np.stack(cols, axis=1)  # [runs, tasks]
     for lb in labels:
         if len(seeds[lb]) == 1:
@@ -178,7 +188,8 @@ def aggregate(
     empty = [lb for lb in labels if scores[lb].shape[0] == 0]
     if empty:
         return None, [*notes, f"{', '.join(map(display, empty))} have no seed on every task: no aggregate statistics"]
-    return _estimate(tuple(tasks), steps, tuple(labels), seeds, {t: norms[t] for t in tasks}, scores, reps, seed), notes
+    estimate = _estimate(tuple(tasks), steps, tuple(labels), seeds, {t: norms[t] for t in tasks}, scores, reps, seed)
+    return dataclasses.replace(estimate, window=window), notes
 
 
 def _estimate(

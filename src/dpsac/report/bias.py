@@ -276,35 +276,56 @@ def bias_markdown(
     return "\n".join(lines)
 
 
+def task_scales(bgroups: Sequence[BiasGroup]) -> dict[str, float]:
+    """Per task, the mean |realised return| over every probe of it (all labels, seeds and evaluations): the one
+    scale its bias panels are divided by, so that no evaluation with short episodes and a small return of its own
+    dominates them (as dividing each point by its own return does)."""
+    out = {}
+    for env in sorted({bg.env for bg in bgroups}):
+        realised = np.concatenate([np.abs(bg.values["bias_return"]).ravel() for bg in bgroups if bg.env == env])
+        realised = realised[np.isfinite(realised)]
+        out[env] = float(realised.mean()) if len(realised) and realised.mean() > 0 else float("nan")
+    return out
+
+
 def plot_bias(bgroups: Sequence[BiasGroup], stem: Path, colour: dict[str, str]) -> list[Path]:
-    """A column per task: above, each label's mean estimate (solid) and mean realised return (dashed) through
-    training; below, its mean normalised bias, min to max over seeds shaded."""
+    """A column per task: at the top, each label's mean estimate (solid) and mean realised return (dashed)
+    through training; below it, its mean bias divided by the task's scale (``task_scales``), min to max over
+    seeds shaded; at the bottom, the entropy part, realised (dashed) and implied (solid), on the same scale."""
     from dpsac.report.figures import _figure, _save, _steps_axis
 
     envs = sorted({bg.env for bg in bgroups})
-    fig = _figure(figsize=(4.4 * len(envs), 6.4), layout="constrained")
-    axes = np.asarray(fig.subplots(2, len(envs), squeeze=False))
+    scales = task_scales(bgroups)
+    fig = _figure(figsize=(4.4 * len(envs), 9.0), layout="constrained")
+    axes = np.asarray(fig.subplots(3, len(envs), squeeze=False))
     for j, env in enumerate(envs):
-        top, bottom = axes[0, j], axes[1, j]
+        top, middle, bottom = axes[0, j], axes[1, j], axes[2, j]
         for bg in (bg for bg in bgroups if bg.env == env):
             c, name = colour[bg.label], f"{display(bg.label)} (n={len(bg.seeds)})"
             top.plot(bg.steps, np.nanmean(bg.values["bias_q_min"], axis=0), color=c, linewidth=1.6, label=name)
             top.plot(bg.steps, np.nanmean(bg.values["bias_return"], axis=0), color=c, linewidth=1.2, linestyle="--")
-            norm = bg.values["bias_norm"]
-            if np.isfinite(norm).any():
-                bottom.fill_between(bg.steps, np.nanmin(norm, 0), np.nanmax(norm, 0), color=c, alpha=0.18, lw=0)
-                bottom.plot(bg.steps, np.nanmean(norm, axis=0), color=c, linewidth=1.6, label=name)
+            scaled = bg.values["bias"] / scales[env]
+            if np.isfinite(scaled).any():
+                middle.fill_between(bg.steps, np.nanmin(scaled, 0), np.nanmax(scaled, 0), color=c, alpha=0.18, lw=0)
+                middle.plot(bg.steps, np.nanmean(scaled, axis=0), color=c, linewidth=1.6, label=name)
+            implied = np.nanmean(bg.values["bias_implied_entropy"], axis=0) / scales[env]
+            bottom.plot(bg.steps, implied, color=c, linewidth=1.6, label=name)
+            realised = np.nanmean(bg.values["bias_entropy"], axis=0) / scales[env]
+            bottom.plot(bg.steps, realised, color=c, linewidth=1.2, linestyle="--")
         top.set_title(env)
         top.set_ylabel("value (solid: estimate, dashed: realised)")
-        bottom.axhline(0.0, color="grey", linewidth=1, linestyle=":")
-        bottom.set_ylabel("normalised bias")
-        for ax in (top, bottom):
+        middle.set_ylabel(f"bias / {scales[env]:.0f}")
+        bottom.set_ylabel(f"entropy part / {scales[env]:.0f}\n(solid: implied, dashed: realised)")
+        for ax in (middle, bottom):
+            ax.axhline(0.0, color="grey", linewidth=1, linestyle=":")
+        for ax in (top, middle, bottom):
             ax.set_xlabel("environment steps")
             _steps_axis(ax)
             ax.grid(alpha=0.3)
         top.legend(fontsize="small", loc="upper left")
     fig.suptitle(
-        "the critics' estimate min_i Q_i(s, a) against the realised (soft) return; mean over seeds, shaded: min to max",
+        "the critics' estimate min_i Q_i(s, a) against the realised (soft) return; below, divided by the task's mean "
+        "|realised return|; mean over seeds, shaded: min to max",
         fontsize="small",
     )
     return _save(fig, stem)

@@ -192,7 +192,7 @@ def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any
         if d.get("versions", {}).get("dpsac"):
             versions.add(str(d["versions"]["dpsac"]))
         for pkg in NUMERIC_PACKAGES:
-            packages[pkg][str(d.get("versions", {}).get(pkg))] += 1
+            packages[pkg][str(d.get("versions", {}).get(pkg) or "not recorded")] += 1
         hw = d.get("hardware", {})
         if hw:
             machines.add(f"{hw.get('cpu')}, {hw.get('cpu_count')} cores, {hw.get('jax_backend')}")

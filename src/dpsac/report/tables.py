@@ -154,7 +154,8 @@ def aggregate_markdown(agg: Aggregate | None, notes: Sequence[str], header: Sequ
     if agg is None:
         return "\n".join([*lines, "No aggregate statistics: see the notes.", ""])
     lines += [
-        "Scores are normalised per task, (return - random) / (reference - random), and read at one step per task:",
+        "Scores are normalised per task, (return - random) / (reference - random), and read at one step per task"
+        + (f" as the mean of each run's evaluations in (step - {fmt_steps(agg.window)}, step]:" if agg.window else ":"),
         "",
         "| task | step | random | reference | source |",
         "|---|---|---|---|---|",
