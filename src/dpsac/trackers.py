@@ -15,7 +15,7 @@ from dpsac.config import Config
 
 WANDB_ID_FILE = "wandb_id"  # in <run_dir>/wandb/: a resumed run continues the same W&B run
 # What tensorboardX imports when it can, for what a run never gives it (torch tensors, s3:// and gs:// paths):
-# with the [bench] extra installed, torch alone took 3-5 s of every run's start
+# refused, since importing them (torch above all) slows every run's start by seconds
 _TENSORBOARDX_OPTIONAL = ("torch", "boto3", "google.cloud.storage")
 
 

@@ -73,9 +73,8 @@ def render_env(env_id: str, size: tuple[int, int] | None = None) -> gym.Env:
         raise ConfigError(f"env={env_id!r} cannot render at a chosen size ({e}); leave --video-size out") from e
     model = getattr(env.unwrapped, "model", None)
     if backend == "osmesa" and model is not None and hasattr(model, "vis"):
-        # Software rendering spends most of a frame on the 4096-pixel shadow map and 4x multisampling; at video
-        # sizes 1024 pixels and none look the same and render 3-4 times faster. Set before the first render
-        # creates the GL context that reads them.
+        # a smaller shadow map and no multisampling look the same at video sizes and render faster in software;
+        # set before the first render creates the GL context that reads them
         model.vis.quality.shadowsize = min(int(model.vis.quality.shadowsize), 1024)
         model.vis.quality.offsamples = 0
     return env

@@ -23,10 +23,8 @@ def ray_connect(address: str | None) -> Any:
     check_ray_installed()
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage reports leave the machine
     if not address:
-        # A private single-machine Ray that binds to loopback only: Ray does so where its clusters are off (its
-        # default on macOS and Windows), and ray.init's _node_ip_address cannot, as it turns 127.0.0.1 into the
-        # machine's address. Ray reads this when first imported, so in a process that imported it already
-        # the local Ray listens on the machine's address instead.
+        # a private Ray bound to loopback only (ray.init's _node_ip_address cannot do it); Ray reads this at its
+        # first import, so a process that imported it already listens on the machine's address instead
         os.environ.setdefault("RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER", "0")
     import ray
 
