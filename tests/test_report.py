@@ -627,3 +627,44 @@ def test_runs_made_under_other_versions_locks_or_cpus_are_warned_of(
         "(1 run); the same seed gives the same run only with the same versions on the same kind of CPU",
     ]
     assert "**Warning**: the runs ran on different CPUs" in (out / "table.md").read_text()
+
+
+def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Path) -> None:
+    """experiments/study_report.py on runs written by hand: each seed scored by its mean over (75k, 100k], the
+    verdict from the difference's interval, the tasks without runs said, the page's hand-written part kept."""
+    root, out = tmp_path / "runs", tmp_path / "study"
+    steps = [75_000, 80_000, 85_000, 90_000, 95_000, 100_000]
+    scores: dict[str, tuple[list[float], list[float]]] = {
+        "Hopper-v5": ([100.0, 110.0, 120.0], [500.0, 510.0, 520.0]),
+        "Walker2d-v5": ([100.0, 200.0, 300.0], [150.0, 250.0, 120.0]),
+    }
+    for env, (sac, dpsac) in scores.items():
+        for label, values in (("sac", sac), ("dpsac", dpsac)):
+            for seed, v in enumerate(values):
+                evals = [(steps[0], -1000.0)] + [(s, float(v)) for s in steps[1:]]  # 75k is outside the window
+                write_run(root, env, label, seed, evals, total=100_000)
+    out.mkdir()
+    marker = "<!-- Everything below this line is written by hand; experiments/study_report.py keeps it. -->"
+    (out / "README.md").write_text(f"old\n{marker}\n\n## Earlier findings\n\nBy hand.\n")
+    script = Path(__file__).parents[1] / "experiments" / "study_report.py"
+    done = subprocess.run(
+        [sys.executable, str(script), str(root), "--out", str(out), "--reps", "100"],
+        capture_output=True, text=True, cwd=Path(__file__).parents[1],
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    page = (out / "README.md").read_text()
+    first = page.split("\n\n")[1]
+    assert first.startswith("**The study is still running")
+    assert "Hopper-v5: DP-SAC ahead (+400 [" in first and "Walker2d-v5: no difference shown" in first
+    assert "Ant-v5: not run yet" in first and "HalfCheetah-v5: not run yet" in first
+    assert "| Hopper-v5 | 110 ± 10 (3) | 510 ± 10 (3) | +400 [" in page and "| Ant-v5 | not run yet |" in page
+    assert "12 of 80 runs done" in page and page.endswith("## Earlier findings\n\nBy hand.\n")
+    assert page.count(marker) == 1 and "old" not in page.split(marker)[0]
+    (c,) = [c for c in json.loads((out / "summary.json").read_text())["comparisons"] if c["env"] == "Hopper-v5"]
+    assert c["window"] == 25_000 and c["a_stat"]["mean"] == pytest.approx(510.0)
+    (s,) = [
+        c
+        for c in json.loads((out / "at-budget" / "summary.json").read_text())["comparisons"]
+        if c["env"] == "Hopper-v5"
+    ]
+    assert s["window"] == 0 and s["b_stat"]["mean"] == pytest.approx(110.0)

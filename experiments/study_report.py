@@ -1,0 +1,197 @@
+"""The study's results page from its records, by the analysis its plan fixes (docs/study/plan.md).
+
+    python experiments/study_report.py [docs/study/runs] [--out docs/study]
+
+Two reports of the runs: the primary score (each seed's mean over its evaluations in (75k, 100k]: `dpsac report
+RUNS --out OUT --budgets 100000 --compare dpsac:sac --compare-window 25000 --bootstrap-band`) into OUT, and the
+secondary (the evaluation at 100k) into OUT/at-budget. Then OUT/README.md: the answer per task by the plan's
+verdict rule, the Table 2-shaped table beside the paper's figures at 1M steps (and TD3's 100k figures where the
+parity runs have them), the figures, and the commands. Whatever follows the marker line in an existing README.md
+(the hand-written part of the page) is kept as it is.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+from dpsac.config import ConfigError
+from dpsac.report import ReportOptions, make_report
+
+TASKS = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
+SEEDS = 10  # per label and task (the plan)
+BUDGET, WINDOW = 100_000, 25_000
+REPS = 2_000  # bootstrap resamples, as the plan fixes
+# the paper's Table 2 (max evaluation reward at 1M steps on the -v2 tasks): SAC, DP-SAC
+PAPER = {
+    "Ant-v5": ((4536.18, 1425.31), (5151.27, 1600.29)),
+    "HalfCheetah-v5": ((8308.59, 4298.95), (9158.21, 4414.13)),
+    "Hopper-v5": ((2905.15, 1388.34), (2812.76, 1311.20)),
+    "Walker2d-v5": ((3611.99, 1670.66), (4357.33, 2090.74)),
+}
+TD3_CONTEXT = Path("docs/parity/td3/summary.json")  # TD3's parity runs at 100k, where they exist
+MARKER = "<!-- Everything below this line is written by hand; experiments/study_report.py keeps it. -->"
+
+
+def report(runs: Path, out: Path, window: int, reps: int) -> dict[str, Any]:
+    options = ReportOptions(
+        bootstrap_band=True, reps=reps, budgets=(BUDGET,), compare=(("dpsac", "sac"),), compare_window=window, seed=0
+    )
+    return make_report(runs, out, options)
+
+
+def by_task(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    return {c["env"]: c for c in summary["comparisons"] if c["budget"] == BUDGET}
+
+
+def td3_context() -> dict[str, dict[str, Any]]:
+    if not TD3_CONTEXT.exists():
+        return {}
+    groups = json.loads(TD3_CONTEXT.read_text())["groups"]
+    return {
+        g["env"]: g["budgets"][str(BUDGET)] for g in groups if g["label"] == "td3" and g["budgets"].get(str(BUDGET))
+    }
+
+
+def fmt(stat: dict[str, Any]) -> str:
+    sd = stat["sd"]
+    return (
+        f"{stat['mean']:.0f} ± {sd:.0f} ({stat['n']})"
+        if sd is not None and math.isfinite(sd)
+        else f"{stat['mean']:.0f} ({stat['n']})"
+    )
+
+
+def interval(d: dict[str, Any], digits: int = 0) -> str:
+    return f"{d['point']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]"
+
+
+def runs_done(summary: dict[str, Any]) -> int:
+    return sum(1 for r in summary["runs"] if r["state"] == "done" and r["step"] >= r["total_steps"])
+
+
+def answer(primary: dict[str, dict[str, Any]], aggregate: dict[str, Any] | None, complete: bool) -> str:
+    """The first paragraph: the verdict on each task, and across them."""
+    parts = []
+    for env in TASKS:
+        c = primary.get(env)
+        parts.append(
+            f"{env}: {c['verdict'] if c else 'not run yet'}" + (f" ({interval(c['mean_difference'])})" if c else "")
+        )
+    lead = (
+        "After 100,000 steps, with 10 seeds of each on every task, "
+        if complete
+        else "**The study is still running: these are the runs finished so far, and no verdict is final.** So far, "
+    )
+    text = (
+        lead
+        + "DP-SAC against SAC, by the plan's rule (the 95% interval of the difference of the means): "
+        + "; ".join(parts)
+        + "."
+    )
+    poi = next(
+        (p for p in (aggregate or {}).get("probability_of_improvement", []) if p["x"] == "dpsac" and p["y"] == "sac"),
+        None,
+    )
+    if poi:
+        text += (
+            f" Across the tasks, the probability that a DP-SAC run beats a SAC run is {poi['p']:.2f} "
+            f"[{poi['ci95'][0]:.2f}, {poi['ci95'][1]:.2f}]"
+            + (" (no difference shown)." if poi["ci95"][0] <= 0.5 <= poi["ci95"][1] else ".")
+        )
+    return text
+
+
+def table(primary: dict[str, dict[str, Any]], secondary: dict[str, dict[str, Any]]) -> list[str]:
+    td3 = td3_context()
+    lines = [
+        "| task | SAC mean ± S.D. (n) | DP-SAC mean ± S.D. (n) | difference [95% CI] | IQM ratio [95% CI] | verdict | "
+        "at 100k alone: difference | TD3 at 100k (n) | paper at 1M: SAC | paper at 1M: DP-SAC |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for env in TASKS:
+        (ps, psd), (pd, pdd) = PAPER[env]
+        paper = f"{ps:.0f} ± {psd:.0f} | {pd:.0f} ± {pdd:.0f}"
+        t = fmt(td3[env]) if env in td3 else "-"
+        c, s = primary.get(env), secondary.get(env)
+        if c is None:
+            lines.append(f"| {env} | not run yet | | | | | | {t} | {paper} |")
+            continue
+        ratio = c["iqm_ratio_ci"]
+        ratio_text = (
+            "-" if c["iqm_ratio"] is None else f"{c['iqm_ratio']:.2f} [{ratio['low']:.2f}, {ratio['high']:.2f}]"
+        )
+        lines.append(
+            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {ratio_text} | "
+            f"{c['verdict']} | {interval(s['mean_difference']) if s else '-'} | {t} | {paper} |"
+        )
+    return lines
+
+
+def page(runs: Path, out: Path, reps: int = REPS) -> str:
+    primary_summary = report(runs, out, WINDOW, reps)
+    secondary_summary = report(runs, out / "at-budget", 0, reps)
+    primary, secondary = by_task(primary_summary), by_task(secondary_summary)
+    done = runs_done(primary_summary)
+    complete = (
+        done == 2 * SEEDS * len(TASKS)
+        and all(c["a_stat"]["n"] == SEEDS and c["b_stat"]["n"] == SEEDS for c in primary.values())
+        and len(primary) == len(TASKS)
+    )
+    lines = [
+        "# Does DP-SAC beat SAC? The pre-registered study",
+        "",
+        answer(primary, primary_summary.get("aggregate"), complete),
+        "",
+        f"Each seed's score is its mean evaluation return over the evaluations in (75k, 100k] (10 deterministic "
+        f"episodes each); mean ± S.D. across seeds (n); the difference is DP-SAC − SAC with its 95% stratified "
+        f"bootstrap interval; {done} of {2 * SEEDS * len(TASKS)} runs done. The plan, fixed before the first run: "
+        "[plan.md](plan.md). The paper's columns are its Table 2 (1M steps, -v2 tasks), for scale only.",
+        "",
+        *table(primary, secondary),
+        "",
+        "![Learning curves: mean over seeds, shaded the 95% bootstrap interval of the mean](curves.png)",
+        "",
+        "![Probability of improvement and aggregate IQM of normalised scores](aggregate.png)",
+        "",
+        *(
+            ["![The bias diagnostic, each task divided by its mean |realised return|](bias.png)", ""]
+            if (out / "bias.png").exists()
+            else []
+        ),
+        "The numbers and figures of this page, again from the records:",
+        "",
+        "```bash",
+        "python experiments/study_report.py docs/study/runs --out docs/study",
+        "```",
+        "",
+        "which runs `dpsac report docs/study/runs --out docs/study --budgets 100000 --compare dpsac:sac "
+        "--compare-window 25000 --bootstrap-band` (the primary score; [compare.md](compare.md), "
+        "[aggregate.md](aggregate.md), [bias.md](bias.md), `summary.json`) and the same without the window into "
+        "`docs/study/at-budget/` (the secondary score). The runs themselves: `bash benchmarks/study.sh`.",
+        "",
+    ]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("runs", type=Path, nargs="?", default=Path("docs/study/runs"))
+    p.add_argument("--out", type=Path, default=Path("docs/study"))
+    p.add_argument("--reps", type=int, default=REPS, help=f"bootstrap resamples (default: {REPS}, the plan's)")
+    ns = p.parse_args()
+    try:
+        text = page(ns.runs, ns.out, ns.reps)
+    except ConfigError as e:
+        raise SystemExit(f"study_report: {e}") from None
+    readme = ns.out / "README.md"
+    kept = readme.read_text().split(MARKER, 1)[1] if readme.exists() and MARKER in readme.read_text() else "\n"
+    readme.write_text(text + "\n" + MARKER + kept)
+    print(f"study_report: {readme}")
+
+
+if __name__ == "__main__":
+    main()
