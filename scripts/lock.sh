@@ -7,6 +7,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 UV=${UV:-uv}
+# where torch's CPU build (2.13.0+cpu, not on PyPI) is found: pip's find-links, else a folder holding its wheel
+TORCH_WHEELS=${TORCH_WHEELS:-${PIP_FIND_LINKS:-/opt/wheels}}
 command -v "$UV" >/dev/null || { echo "lock: needs uv (pip install uv)" >&2; exit 2; }
 build=$(mktemp -t dpsac-build-XXXXXX.txt)
 trap 'rm -f "$build"' EXIT
@@ -22,7 +24,7 @@ common=(--python-platform x86_64-unknown-linux-gnu --generate-hashes --no-header
   echo "# dpsac's development lock: Linux x86_64, CPython 3.11, dpsac[dev]. Made by bash scripts/lock.sh; do not edit."
   echo "# requirements-sha256: $digest"
   "$UV" pip compile pyproject.toml "$build" --extra dev -c locks/records.txt --python-version 3.11 \
-    --find-links /opt/wheels "${common[@]}"
+    --find-links "$TORCH_WHEELS" "${common[@]}"
 } > locks/dev.txt
 {
   echo "# dpsac's GPU lock: Linux x86_64, CPython 3.12, dpsac[cuda]. Made by bash scripts/lock.sh; do not edit."
