@@ -10,20 +10,16 @@ UV=${UV:-uv}
 # where torch's CPU build (2.13.0+cpu, not on PyPI) is found: pip's find-links, else a folder holding its wheel
 TORCH_WHEELS=${TORCH_WHEELS:-${PIP_FIND_LINKS:-/opt/wheels}}
 command -v "$UV" >/dev/null || { echo "lock: needs uv (pip install uv)" >&2; exit 2; }
-build=$(mktemp -t dpsac-build-XXXXXX.txt)
-trap 'rm -f "$build"' EXIT
-# the build backend and the installer are part of the environment too
-python3 - "$build" <<'PY'
-import sys, tomllib
-reqs = tomllib.load(open("pyproject.toml", "rb"))["build-system"]["requires"]
-open(sys.argv[1], "w").write("\n".join([*reqs, "pip"]) + "\n")
-PY
+# the build backend and the installer are part of the environment too (given on stdin: no temporary path in the lock)
+build_system() {
+  python3 -c 'import tomllib; print("\n".join([*tomllib.load(open("pyproject.toml", "rb"))["build-system"]["requires"], "pip"]))'
+}
 digest=$(python3 scripts/lock_digest.py)
 common=(--python-platform x86_64-unknown-linux-gnu --generate-hashes --no-header)
 {
   echo "# dpsac's development lock: Linux x86_64, CPython 3.11, dpsac[dev]. Made by bash scripts/lock.sh; do not edit."
   echo "# requirements-sha256: $digest"
-  "$UV" pip compile pyproject.toml "$build" --extra dev -c locks/records.txt --python-version 3.11 \
+  build_system | "$UV" pip compile pyproject.toml - --extra dev -c locks/records.txt --python-version 3.11 \
     --find-links "$TORCH_WHEELS" "${common[@]}"
 } > locks/dev.txt
 {
