@@ -37,7 +37,7 @@ from dpsac import Config, load_policy, runs, train
 from dpsac.agents import make_agent
 from dpsac.config import resolve
 from dpsac.envs import make_env
-from dpsac.sb3 import policy_layers, sb3_model
+from dpsac.peers.sb3_model import policy_layers, sb3_model
 from dpsac.train import episode_seed
 
 B = 64  # minibatch
@@ -321,7 +321,7 @@ def test_td3_two_updates_match_stable_baselines3() -> None:
 
 
 def test_settings_map_one_to_one() -> None:
-    """Each of Table 1's settings reaches SB3 as the value dpsac uses (the mapping of dpsac.sb3.sb3_model)."""
+    """Each of Table 1's settings reaches SB3 as the value dpsac uses (the mapping of dpsac.peers.sb3.sb3_model)."""
     from stable_baselines3.sac import policies as sac_policies
 
     from dpsac import nets
@@ -618,7 +618,10 @@ def test_an_sb3_run_is_a_dpsac_run_directory_that_a_sweep_skips_when_done(tmp_pa
     assert list(rows[0]) == EVAL_COLUMNS and [int(r["step"]) for r in rows] == [150, 300]
     assert all(len(r["returns"].split()) == 2 for r in rows)
     status = runs.read_json(run_dir / "status.json")
-    assert (status["state"], status["step"], status["impl"]) == ("done", 300, "sb3")
+    assert (status["state"], status["step"]) == ("done", 300)
+    # written by the Recorder, as dpsac's runs are: one status.json schema, and TensorBoard's events
+    assert (status["compile_s"], status["steps_with_updates"], status["population"]) == (None, 100, None)
+    assert "impl" not in status and list(run_dir.glob("events.out.tfevents.*"))
     saved = runs.read_json(run_dir / "config.json")
     assert saved["config"]["impl"] == "sb3" and saved["versions"]["stable-baselines3"] and saved["versions"]["torch"]
     policy = load_policy(run_dir)  # SB3's final actor, in dpsac's policy format

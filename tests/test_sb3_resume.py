@@ -1,4 +1,4 @@
-"""Stable-Baselines3's runs checkpoint and resume as dpsac's do (``dpsac.sb3``): everything SB3 holds comes back,
+"""Stable-Baselines3's runs checkpoint and resume as dpsac's do (``dpsac.peers.sb3``): everything SB3 holds comes back,
 and two resumes of one checkpoint agree. (A real SB3 process stopped by SIGTERM and resumed: test_reliability.)"""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import torch as th
 from dpsac import Config, runs, train
 from dpsac.config import resolve
 from dpsac.envs import make_env
-from dpsac.sb3 import BUFFER_FIELDS, checkpoint_arrays, restore, sb3_model
+from dpsac.peers.sb3_model import BUFFER_FIELDS, checkpoint_arrays, restore, sb3_model
 from test_reliability import steps
 
 from helpers import read_rows, without
@@ -82,4 +82,5 @@ def test_two_resumes_of_one_sb3_checkpoint_give_the_same_evaluations(tmp_path: P
     assert steps(first / "progress.csv") == [200, 400]  # the first run's last row, then the resumed run's
     assert without(read_rows(first / "eval.csv"), "wall_time") == without(read_rows(twin / "eval.csv"), "wall_time")
     status = json.loads((first / "status.json").read_text())
-    assert (status["state"], status["step"], status["impl"]) == ("done", 400, "sb3")
+    assert (status["state"], status["step"]) == ("done", 400)
+    assert json.loads((first / "config.json").read_text())["config"]["impl"] == "sb3"  # who trained it

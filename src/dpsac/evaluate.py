@@ -12,7 +12,7 @@ from dpsac.envs import max_episode_steps
 
 # Without a time limit on the task, an evaluation episode stops here.
 FALLBACK_MAX_STEPS = 1_000
-# eval.csv, one row per evaluation: dpsac's runs and Stable-Baselines3's (dpsac.sb3) write the same rows
+# eval.csv, one row per evaluation: dpsac's runs and Stable-Baselines3's (dpsac.peers.sb3) write the same rows
 EVAL_COLUMNS = ["step", "return_mean", "return_std", "returns", "lengths", "wall_time"]
 
 

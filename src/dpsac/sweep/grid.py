@@ -17,7 +17,7 @@ from typing import Any, Literal, get_args, get_origin
 from dpsac import runs
 from dpsac.config import ALGOS, IMPLS, LABEL_PATTERN, Config, ConfigError, resolve
 from dpsac.envs import make_env
-from dpsac.sb3 import check_sb3
+from dpsac.peers.sb3_model import check_sb3
 
 SWEEP_DIR = "_sweep"  # the sweep's own records, beside its runs under out
 

@@ -116,7 +116,7 @@ def train_population(
         )
     cfgs = [resolve(dataclasses.replace(cfg, seed=s)) for s in seeds]
     if cfgs[0].impl == "sb3":
-        from dpsac.sb3 import check_sb3
+        from dpsac.peers.sb3_model import check_sb3
 
         check_sb3(cfgs[0])
     run_dirs = [runs.run_dir_for(c.out, c) for c in cfgs]
@@ -156,7 +156,7 @@ def train_population(
                 derived["population"] = seeds  # trained together, in one process
             runs.atomic_write_json(run_dir / "config.json", runs.provenance(c, derived))
     if cfgs[0].impl == "sb3":
-        from dpsac.sb3 import train_sb3
+        from dpsac.peers.sb3 import train_sb3
 
         for c, run_dir, resumed in zip(cfgs, run_dirs, resuming, strict=True):  # SB3 trains one seed at a time
             train_sb3(c, run_dir, resume=resumed)
