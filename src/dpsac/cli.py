@@ -170,13 +170,26 @@ def _add_sweep_parser(sub: Any) -> None:
         "of a configuration together in one). Rerun the same command to go on: runs that are done are skipped, "
         "unfinished ones resume from their checkpoints.",
     )
-    grid = sw.add_argument_group("the grid")
+    _add_grid_arguments(sw.add_argument_group("the grid"), PRESETS)
+    _add_backend_arguments(sw.add_argument_group("where the runs run"), BACKENDS)
+    _add_slurm_arguments(sw.add_argument_group("slurm (--backend slurm)"))
+    look = sw.add_argument_group("looking, without training")
+    look.add_argument(
+        "--status",
+        type=Path,
+        metavar="DIR",
+        help="list every run under DIR (done, running, interrupted, failed or pending) with its last evaluation",
+    )
+    look.add_argument("--dry-run", action="store_true", help="say what each run of the grid would do, train nothing")
+
+
+def _add_grid_arguments(grid: Any, presets: Any) -> None:
     grid.add_argument("--algos", nargs="+", choices=ALGOS, metavar="ALGO", help="algorithms, of: dpsac sac td3")
     grid.add_argument("--envs", nargs="+", metavar="ENV", help="Gymnasium task ids, e.g. Hopper-v5 Walker2d-v5")
     grid.add_argument("--seeds", nargs="+", type=int, metavar="N", help="seeds, e.g. 0 1 2")
     grid.add_argument(
         "--preset",
-        choices=list(PRESETS),
+        choices=list(presets),
         help="paper: dpsac sac td3 x Ant/HalfCheetah/Hopper/Walker2d-v5 x seeds 0-4 with Table 1's settings; "
         "--algos, --envs or --seeds given replace that axis",
     )
@@ -208,10 +221,12 @@ def _add_sweep_parser(sub: Any) -> None:
         help="an ablation axis: each variant, with its overrides, is its own label in <out>/<env>/<label>/seed_<k> "
         "(NAME, or <algo>-NAME with several algos), e.g. min=select=min-logp max=select=max-logp",
     )
-    where = sw.add_argument_group("where the runs run")
+
+
+def _add_backend_arguments(where: Any, backends: Any) -> None:
     where.add_argument(
         "--backend",
-        choices=BACKENDS,
+        choices=backends,
         default="local",
         help="local: worker processes on this machine (default); ray: one Ray task per run (pip install "
         "'dpsac[ray]'); slurm: one Slurm job per run, as a job array (pip install 'dpsac[slurm]')",
@@ -248,7 +263,9 @@ def _add_sweep_parser(sub: Any) -> None:
         "--address",
         help="ray: the cluster to join, e.g. auto or HOST:6379 (default: start a private Ray on 127.0.0.1)",
     )
-    sl = sw.add_argument_group("slurm (--backend slurm)")
+
+
+def _add_slurm_arguments(sl: Any) -> None:
     sl.add_argument("--slurm-partition", metavar="NAME", help="the partition of the jobs (default: Slurm's default)")
     sl.add_argument(
         "--slurm-time",
@@ -272,14 +289,6 @@ def _add_sweep_parser(sub: Any) -> None:
         action="store_true",
         help="wait for the jobs to end and report each run (default: return once submitted)",
     )
-    look = sw.add_argument_group("looking, without training")
-    look.add_argument(
-        "--status",
-        type=Path,
-        metavar="DIR",
-        help="list every run under DIR (done, running, interrupted, failed or pending) with its last evaluation",
-    )
-    look.add_argument("--dry-run", action="store_true", help="say what each run of the grid would do, train nothing")
 
 
 def _add_report_parser(sub: Any) -> None:

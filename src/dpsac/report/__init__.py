@@ -29,6 +29,7 @@ from typing import Any
 from dpsac.config import ConfigError
 from dpsac.report.aggregate import aggregate
 from dpsac.report.bias import (
+    BiasGroup,
     bias_compare,
     bias_groups,
     bias_markdown,
@@ -74,6 +75,17 @@ class ReportOptions:
     seed: int = 0  # of the bootstraps, so that a report is reproducible
     compare: tuple[tuple[str, str], ...] = ()  # (A, B) label pairs for compare.md
     compare_window: int = 0  # steps: compare.md's scores averaged over the evaluations in (budget - window, budget]
+
+    def to_dict(self) -> dict[str, Any]:
+        """What summary.json records of the options (the scores given are in its aggregate's normalisers)."""
+        return {
+            "bootstrap_band": self.bootstrap_band,
+            "reps": self.reps,
+            "budgets": list(self.budgets),
+            "seed": self.seed,
+            "compare": [list(p) for p in self.compare],
+            "compare_window": self.compare_window,
+        }
 
     def validate(self) -> None:
         if not isinstance(self.reps, int) or self.reps < 1:
@@ -196,6 +208,46 @@ def require_extras() -> None:
         raise ConfigError(f"dpsac report needs matplotlib and rliable ({e}): pip install 'dpsac[report]'") from None
 
 
+def _header(runs_dir: str | Path, all_runs: Sequence[RunData], groups: Sequence[Group], provenance: Any) -> list[str]:
+    """The lines every page of the report opens with: what it was made from, and how."""
+    states = {s: sum(r.state == s for r in all_runs) for s in sorted({r.state for r in all_runs})}
+    return [
+        f"From `{runs_dir}`, {time.strftime('%Y-%m-%d %H:%M')}: {len(all_runs)} runs ("
+        + ", ".join(f"{n} {s}" for s, n in states.items())
+        + f"), {len({g.env for g in groups})} task(s), labels: "
+        + ", ".join(dict.fromkeys(display(g.label) for g in groups))
+        + ".",
+        "Each evaluation is the mean return of the run's deterministic evaluation episodes (eval.csv).",
+        *provenance_lines(provenance),
+    ]
+
+
+def _write_bias(
+    out: Path,
+    bgroups: Sequence[BiasGroup],
+    notes: Sequence[str],
+    header: Sequence[str],
+    comparisons: tuple[Any, list[str]],
+    labels: Sequence[str],
+    options: ReportOptions,
+) -> tuple[dict[tuple[str, str], dict[str, Any]], list[str]]:
+    """bias.md and bias.png/.pdf, where some runs recorded the diagnostic: each group's bias summary, and the
+    files written."""
+    if not bgroups:
+        return {}, []
+    biases = {(bg.env, bg.label): bias_summary(bg, options.budgets, options.reps, options.seed) for bg in bgroups}
+    (out / "bias.md").write_text(
+        bias_markdown(
+            [(bg, biases[(bg.env, bg.label)]) for bg in bgroups],
+            notes,
+            header,
+            comparisons if options.compare else None,
+            options.compare_window,
+        )
+    )
+    return biases, ["bias.md", *(p.name for p in plot_bias(bgroups, out / "bias", colours(labels)))]
+
+
 def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | None = None) -> dict[str, Any]:
     """Write the report's files into ``out`` and return summary.json's content.
 
@@ -228,16 +280,8 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
         raise ConfigError(f"out={str(out)!r} is invalid: not a directory")
     groups = make_groups(all_runs)
     notes = [n for g in groups for n in g.notes] + missing_seed_notes(groups)
-    states = {s: sum(r.state == s for r in all_runs) for s in sorted({r.state for r in all_runs})}
-    header = [
-        f"From `{runs_dir}`, {time.strftime('%Y-%m-%d %H:%M')}: {len(all_runs)} runs ("
-        + ", ".join(f"{n} {s}" for s, n in states.items())
-        + f"), {len({g.env for g in groups})} task(s), labels: "
-        + ", ".join(dict.fromkeys(display(g.label) for g in groups))
-        + ".",
-        "Each evaluation is the mean return of the run's deterministic evaluation episodes (eval.csv).",
-        *provenance_lines(provenance := read_provenance(runs_dir, all_runs)),
-    ]
+    provenance = read_provenance(runs_dir, all_runs)
+    header = _header(runs_dir, all_runs, groups, provenance)
     agg, agg_notes = aggregate(
         groups, options.random_scores, options.reference_scores, options.reps, options.seed, options.compare_window
     )
@@ -257,22 +301,13 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     (out / "table.tex").write_text(latex(labels, sections))
     (out / "aggregate.md").write_text(aggregate_markdown(agg, agg_notes, header))
     files += ["table.md", "table.tex", "aggregate.md"]
-    biases: dict[tuple[str, str], dict[str, Any]] = {}
     bias_comparisons, bias_compare_notes = bias_compare(
         bgroups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
     )
-    if bgroups:
-        biases = {(bg.env, bg.label): bias_summary(bg, options.budgets, options.reps, options.seed) for bg in bgroups}
-        (out / "bias.md").write_text(
-            bias_markdown(
-                [(bg, biases[(bg.env, bg.label)]) for bg in bgroups],
-                bias_notes,
-                header,
-                (bias_comparisons, bias_compare_notes) if options.compare else None,
-                options.compare_window,
-            )
-        )
-        files += ["bias.md", *(p.name for p in plot_bias(bgroups, out / "bias", colours(labels)))]
+    biases, bias_files = _write_bias(
+        out, bgroups, bias_notes, header, (bias_comparisons, bias_compare_notes), labels, options
+    )
+    files += bias_files
     comparisons, compare_notes = compare(
         groups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
     )
@@ -286,14 +321,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             "runs_dir": str(runs_dir),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "sd": "sample standard deviation across seeds (ddof=1); null for one seed",
-            "options": {
-                "bootstrap_band": options.bootstrap_band,
-                "reps": options.reps,
-                "budgets": list(options.budgets),
-                "seed": options.seed,
-                "compare": [list(p) for p in options.compare],
-                "compare_window": options.compare_window,
-            },
+            "options": options.to_dict(),
             "runs": [_run_summary(r) for r in all_runs],
             "groups": [
                 _group_summary(
