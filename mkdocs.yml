@@ -18,6 +18,7 @@ nav:
   - Getting started: getting-started.md
   - Results:
       - "The study's plan": study/plan.md
+      - "The study's log": study/log.md
   - The algorithm:
       - What DP-SAC changes: algorithm.md
       - The specification: specification.md
