@@ -40,14 +40,9 @@ FILES = ("eval.csv", "progress.csv")
 
 def cpu_kind() -> str:
     """The instruction sets XLA compiles for here, as one folder name (e.g. avx-avx2-fma)."""
-    from dpsac.runs import CPU_ISA
+    from dpsac.runs.provenance import cpu_isa
 
-    flags: set[str] = set()
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("flags"):
-            flags = set(line.split(":", 1)[1].split())
-            break
-    return "-".join(f for f in CPU_ISA if f in flags) or "unknown"
+    return "-".join(cpu_isa()) or "unknown"
 
 
 def train(name: str, out: Path, src: Path) -> dict[str, str]:

@@ -75,17 +75,25 @@ CPU_ISA = (
 )
 
 
+def cpu_fields() -> dict[str, str]:
+    """The first CPU's lines of /proc/cpuinfo (model name, flags, ...); empty where there is none."""
+    with contextlib.suppress(OSError):
+        first_cpu = Path("/proc/cpuinfo").read_text().split("\n\n", 1)[0]
+        return {k.strip(): v.strip() for k, v in (ln.split(":", 1) for ln in first_cpu.splitlines() if ":" in ln)}
+    return {}
+
+
+def cpu_isa(fields: dict[str, str] | None = None) -> list[str]:
+    """The instruction sets of ``CPU_ISA`` this CPU has, in that order."""
+    flags = set((cpu_fields() if fields is None else fields).get("flags", "").split())
+    return [f for f in CPU_ISA if f in flags]
+
+
 def hardware() -> dict[str, Any]:
     import jax
 
-    cpu_model = platform.processor() or None
-    flags: set[str] = set()
-    with contextlib.suppress(OSError):
-        first_cpu = Path("/proc/cpuinfo").read_text().split("\n\n", 1)[0]
-        fields = dict(ln.split(":", 1) for ln in first_cpu.splitlines() if ":" in ln)
-        fields = {k.strip(): v.strip() for k, v in fields.items()}
-        cpu_model = fields.get("model name", cpu_model)
-        flags = set(fields.get("flags", "").split())
+    fields = cpu_fields()
+    cpu_model = fields.get("model name", platform.processor() or None)
     mem = None
     with contextlib.suppress(OSError, ValueError, IndexError):
         mem = int(Path("/proc/meminfo").read_text().split("\n")[0].split()[1]) * 1024
@@ -97,7 +105,7 @@ def hardware() -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         "cpus_usable": affinity,
         "memory_bytes": mem,
-        "cpu_isa": [f for f in CPU_ISA if f in flags],
+        "cpu_isa": cpu_isa(fields),
         "jax_backend": jax.default_backend(),
         "jax_devices": [str(d) for d in jax.devices()],
         "accelerators": sorted({d.device_kind for d in jax.devices() if d.platform != "cpu"}),
