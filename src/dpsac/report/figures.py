@@ -35,8 +35,9 @@ def _figure(**kwargs: Any) -> Any:
 
 def _save(fig: Any, stem: Path) -> list[Path]:
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
-    fig.savefig(paths[0], dpi=150, bbox_inches="tight")
-    fig.savefig(paths[1], bbox_inches="tight")
+    # the constrained layout already fits the figure: a tight bounding box would lay it out a second time
+    fig.savefig(paths[0], dpi=150)
+    fig.savefig(paths[1])
     return paths
 
 
