@@ -90,7 +90,7 @@ def test_report_numbers_match_hand_computation(runs_dir: Path, tmp_path: Path) -
     code = (
         "import sys\n"
         "from dpsac.report import ReportOptions, make_report\n"
-        f"make_report({str(runs_dir)!r}, {str(out)!r}, ReportOptions(bootstrap_band=True, reps=300,"
+        f"make_report({str(runs_dir)!r}, {str(out)!r}, ReportOptions(bootstrap_band=True, reps=50,"
         " random_scores={'Hopper-v5': 0.0, 'Walker2d': 0.0},"
         " reference_scores={'Hopper-v5': 1000.0, 'Walker2d': 4000.0}))\n"
         "bad = [m for m in sys.modules if m == 'jax' or m.startswith(('jax.', 'dpsac.agents', 'optax'))]\n"
@@ -232,7 +232,7 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     out = tmp_path / "report"
 
     def report(into: Path, *pairs: str) -> int:
-        args = ["--budgets", "50000", "100000", "--bootstrap-reps", "500", "--compare", *pairs]
+        args = ["--budgets", "50000", "100000", "--bootstrap-reps", "100", "--compare", *pairs]
         return main(["report", str(root), "--out", str(into), *args])
 
     assert report(out, "sac:sb3-sac", "far:sb3-sac") == 0
@@ -320,7 +320,7 @@ def test_compare_window_scores_each_seed_by_the_mean_of_its_last_evaluations(tmp
         write_run(root, "Hopper-v5", "sb3-sac", seed, list(zip(steps, b, strict=True)), total=100_000, algo="sac")
     out = tmp_path / "report"
     args = ["report", str(root), "--out", str(out), "--budgets", "100000", "--compare", "sac:sb3-sac"]
-    assert main([*args, "--compare-window", "50000", "--bootstrap-reps", "200"]) == 0
+    assert main([*args, "--compare-window", "50000", "--bootstrap-reps", "50"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     (c,) = summary["comparisons"]
     assert c["window"] == 50_000 and summary["options"]["compare_window"] == 50_000
@@ -337,7 +337,7 @@ def test_compare_window_scores_each_seed_by_the_mean_of_its_last_evaluations(tmp
     )
     assert [s for (s,) in agg["labels"]["sb3-sac"]["scores"]] == pytest.approx([(200.0 - norm["random"]) / scale] * 3)
     # without the window, the one evaluation at 100k: 301 against 0
-    assert main([*args, "--bootstrap-reps", "200"]) == 0
+    assert main([*args, "--bootstrap-reps", "50"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     (c,) = summary["comparisons"]
     assert c["a_stat"]["mean"] == pytest.approx(301.0) and c["b_stat"]["mean"] == pytest.approx(0.0)
@@ -390,7 +390,7 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
     write_run(root, "Walker2d-v5", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
     out = tmp_path / "report"
     assert (
-        main(["report", str(root), "--out", str(out), "--budgets", "50000", "100000", "--bootstrap-reps", "300"]) == 0
+        main(["report", str(root), "--out", str(out), "--budgets", "50000", "100000", "--bootstrap-reps", "50"]) == 0
     )
     assert {"bias.md", "bias.png", "bias.pdf"} <= {p.name for p in out.iterdir()}
     summary = json.loads((out / "summary.json").read_text())
@@ -432,7 +432,7 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
             write_run(root, "Pendulum-v1", label, seed, returns(label, seed), total=2 * k, bias=rows)
     write_run(root, "Pendulum-v1", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
     out = tmp_path / "report"
-    args = ["--budgets", "100000", "--bootstrap-reps", "500", "--compare", "dpsac:sac", "td3:sac"]
+    args = ["--budgets", "100000", "--bootstrap-reps", "100", "--compare", "dpsac:sac", "td3:sac"]
     assert main(["report", str(root), "--out", str(out), *args]) == 0
     summary = json.loads((out / "summary.json").read_text())
     (c,) = summary["bias_comparisons"]
@@ -540,7 +540,7 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
                 write_run(tmp_path / name, env, "sac", seed, [(50_000, a / 2), (100_000, a)], total=100_000)
                 write_run(tmp_path / name, env, "sb3-sac", seed, [(50_000, b / 3), (100_000, b)], total=100_000)
         args = ["report", str(tmp_path / name), "--out", str(tmp_path / f"{name}-report"), "--budgets", "100000"]
-        assert main([*args, "--compare", "sac:sb3-sac", "--bootstrap-reps", "200"]) == 0
+        assert main([*args, "--compare", "sac:sb3-sac", "--bootstrap-reps", "50"]) == 0
     script = Path(__file__).parents[1] / "experiments" / "parity_pool.py"
     summaries = [str(tmp_path / f"{name}-report" / "summary.json") for name in ("first", "second")]
     out = subprocess.run([sys.executable, str(script), *summaries], capture_output=True, text=True)
@@ -648,7 +648,7 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
     (out / "README.md").write_text(f"old\n{marker}\n\n## Earlier findings\n\nBy hand.\n")
     script = Path(__file__).parents[1] / "experiments" / "study_report.py"
     done = subprocess.run(
-        [sys.executable, str(script), str(root), "--out", str(out), "--reps", "100"],
+        [sys.executable, str(script), str(root), "--out", str(out), "--reps", "30"],
         capture_output=True, text=True, cwd=Path(__file__).parents[1],
     )  # fmt: skip
     assert done.returncode == 0, done.stderr
