@@ -5,6 +5,7 @@ from __future__ import annotations
 import hashlib
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -154,10 +155,10 @@ def test_a_run_with_its_buffer_on_the_device_gives_the_host_buffers_results(runs
 
 
 def test_another_seed_differs(runs_root: Path, tmp_path: Path) -> None:
-    other = short_run(tmp_path, "dpsac", seed=1)
+    # the first evaluation, at the end of the warm-up, already differs: other initial weights, other episodes
+    other = short_run(tmp_path, "dpsac", seed=1, total_steps=1_000)
     assert (
-        read_rows(other / "eval.csv")[-1]["returns"]
-        != read_rows(run_dir(runs_root, "dpsac") / "eval.csv")[-1]["returns"]
+        read_rows(other / "eval.csv")[0]["returns"] != read_rows(run_dir(runs_root, "dpsac") / "eval.csv")[0]["returns"]
     )
 
 
@@ -185,8 +186,9 @@ def test_existing_run_directory_is_refused(runs_root: Path) -> None:
     assert (d / "eval.csv").read_bytes() == before
 
 
-def test_resume_continues_from_the_checkpoint(tmp_path: Path) -> None:
-    d = short_run(tmp_path, "sac")
+def test_resume_continues_from_the_checkpoint(runs_root: Path, tmp_path: Path) -> None:
+    d = tmp_path / run_dir(runs_root, "sac").relative_to(runs_root)  # a copy: the shared run stays as it was
+    shutil.copytree(run_dir(runs_root, "sac"), d)
     train(Config(algo="sac", out=str(tmp_path), **{**SHORT, "total_steps": 3_000}), resume=True, progress=False)
     assert [int(r["step"]) for r in read_rows(d / "eval.csv")] == [1_000, 2_000, 3_000]
     assert [int(r["step"]) for r in read_rows(d / "progress.csv")] == [500, 1_000, 1_500, 2_000, 2_500, 3_000]
