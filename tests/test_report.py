@@ -232,7 +232,7 @@ def test_compare_pairs_by_hand(tmp_path: Path) -> None:
     out = tmp_path / "report"
 
     def report(into: Path, *pairs: str) -> int:
-        args = ["--budgets", "50000", "100000", "--bootstrap-reps", "100", "--compare", *pairs]
+        args = ["--budgets", "50000", "100000", "--bootstrap-reps", "100", "--no-figures", "--compare", *pairs]
         return main(["report", str(root), "--out", str(into), *args])
 
     assert report(out, "sac:sb3-sac", "far:sb3-sac") == 0
@@ -319,7 +319,7 @@ def test_compare_window_scores_each_seed_by_the_mean_of_its_last_evaluations(tmp
         write_run(root, "Hopper-v5", "sac", seed, list(zip(steps, a, strict=True)), total=100_000)
         write_run(root, "Hopper-v5", "sb3-sac", seed, list(zip(steps, b, strict=True)), total=100_000, algo="sac")
     out = tmp_path / "report"
-    args = ["report", str(root), "--out", str(out), "--budgets", "100000", "--compare", "sac:sb3-sac"]
+    args = ["report", str(root), "--out", str(out), "--budgets", "100000", "--no-figures", "--compare", "sac:sb3-sac"]
     assert main([*args, "--compare-window", "50000", "--bootstrap-reps", "50"]) == 0
     summary = json.loads((out / "summary.json").read_text())
     (c,) = summary["comparisons"]
@@ -389,9 +389,7 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
     write_run(root, "Walker2d-v5", "dpsac", 2, [(k, 1.0), (2 * k, 2.0)], total=2 * k)  # recorded no diagnostic
     write_run(root, "Walker2d-v5", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
     out = tmp_path / "report"
-    assert (
-        main(["report", str(root), "--out", str(out), "--budgets", "50000", "100000", "--bootstrap-reps", "50"]) == 0
-    )
+    assert main(["report", str(root), "--out", str(out), "--budgets", "50000", "100000", "--bootstrap-reps", "50"]) == 0
     assert {"bias.md", "bias.png", "bias.pdf"} <= {p.name for p in out.iterdir()}
     summary = json.loads((out / "summary.json").read_text())
     sac = _group(summary, "Walker2d-v5", "sac")["bias"]
@@ -413,6 +411,17 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
     assert "| Walker2d-v5 | 0.00 ± 50.00 (n=3) | no bias diagnostic | -85.00 ± 7.07 (n=2) |" in table
     text = (out / "bias.md").read_text()
     assert "| Walker2d-v5 | SAC | 100k | 3 | 200.00 ± 50.00 | 200.00 ± 0.00 | 0.00 ± 50.00 [" in text
+    # --no-figures: the same tables and numbers, no figure drawn
+    bare = tmp_path / "no-figures"
+    assert main(["report", str(root), "--out", str(bare), "--budgets", "50000", "100000", "--bootstrap-reps", "50",
+                 "--no-figures"]) == 0  # fmt: skip
+    assert not [p.name for p in bare.iterdir() if p.suffix in (".png", ".pdf")]
+    plain = json.loads((bare / "summary.json").read_text())
+    assert plain["options"]["figures"] is False and summary["options"]["figures"] is True
+    assert plain["files"] == [f for f in summary["files"] if not f.endswith((".png", ".pdf"))]
+    for key in ("groups", "bias_scales", "aggregate", "notes"):
+        assert plain[key] == summary[key], key
+    assert (bare / "bias.md").read_text().split("\n", 1)[1] == text.split("\n", 1)[1]  # all but the header's clock
 
 
 def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(tmp_path: Path) -> None:
@@ -432,7 +441,7 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
             write_run(root, "Pendulum-v1", label, seed, returns(label, seed), total=2 * k, bias=rows)
     write_run(root, "Pendulum-v1", "td3", 0, [(k, 1.0), (2 * k, 2.0)], total=2 * k)
     out = tmp_path / "report"
-    args = ["--budgets", "100000", "--bootstrap-reps", "100", "--compare", "dpsac:sac", "td3:sac"]
+    args = ["--budgets", "100000", "--bootstrap-reps", "100", "--no-figures", "--compare", "dpsac:sac", "td3:sac"]
     assert main(["report", str(root), "--out", str(out), *args]) == 0
     summary = json.loads((out / "summary.json").read_text())
     (c,) = summary["bias_comparisons"]
@@ -453,10 +462,10 @@ def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(
     assert "(`--compare-window`)" in (tmp_path / "w" / "bias.md").read_text()
     # each comparison draws from a generator of its own: after another pair's draws, the same figures
     reversed_pairs = ["--compare", "sac:dpsac", "dpsac:sac"]
-    assert main(["report", str(root), "--out", str(tmp_path / "r"), *args[:4], *reversed_pairs]) == 0
+    assert main(["report", str(root), "--out", str(tmp_path / "r"), *args[:5], *reversed_pairs]) == 0
     later = json.loads((tmp_path / "r" / "summary.json").read_text())["bias_comparisons"]
     assert [x["a"] for x in later] == ["sac", "dpsac"] and later[1] == c
-    assert main(["report", str(root), "--out", str(tmp_path / "plain"), *args[:4]]) == 0  # no --compare: no section
+    assert main(["report", str(root), "--out", str(tmp_path / "plain"), *args[:5]]) == 0  # no --compare: no section
     assert "## Comparisons" not in (tmp_path / "plain" / "bias.md").read_text()
     # the same returns without the diagnostic: its comparisons' draws moved no interval of the returns
     bare = tmp_path / "bare"
@@ -540,7 +549,7 @@ def test_parity_pool_joins_the_seeds_of_two_reports_as_one_report_of_all(tmp_pat
                 write_run(tmp_path / name, env, "sac", seed, [(50_000, a / 2), (100_000, a)], total=100_000)
                 write_run(tmp_path / name, env, "sb3-sac", seed, [(50_000, b / 3), (100_000, b)], total=100_000)
         args = ["report", str(tmp_path / name), "--out", str(tmp_path / f"{name}-report"), "--budgets", "100000"]
-        assert main([*args, "--compare", "sac:sb3-sac", "--bootstrap-reps", "50"]) == 0
+        assert main([*args, "--compare", "sac:sb3-sac", "--bootstrap-reps", "50", "--no-figures"]) == 0
     script = Path(__file__).parents[1] / "experiments" / "parity_pool.py"
     summaries = [str(tmp_path / f"{name}-report" / "summary.json") for name in ("first", "second")]
     out = subprocess.run([sys.executable, str(script), *summaries], capture_output=True, text=True)
@@ -610,13 +619,13 @@ def test_runs_made_under_other_versions_locks_or_cpus_are_warned_of(
         config["hardware"]["cpu_isa"] = isa
         (d / "config.json").write_text(json.dumps(config))
     out = tmp_path / "report"
-    assert main(["report", str(root), "--out", str(out), "--bootstrap-reps", "50"]) == 0
+    assert main(["report", str(root), "--out", str(out), "--bootstrap-reps", "50", "--no-figures"]) == 0
     assert json.loads((out / "summary.json").read_text())["provenance"]["warnings"] == [
         "the runs were made under different mujoco versions: 4.1.0 (2 runs), 4.2.0 (1 run)"
     ]
     assert "warning: the runs were made under different mujoco versions" in capsys.readouterr().err
     d = write_run(root, "Hopper-v5", "sac", 3, [(1000, 1.0)], total=1000)  # an older record: no lock, no ISA
-    assert main(["report", str(root), "--out", str(out), "--bootstrap-reps", "50"]) == 0
+    assert main(["report", str(root), "--out", str(out), "--bootstrap-reps", "50", "--no-figures"]) == 0
     warnings = json.loads((out / "summary.json").read_text())["provenance"]["warnings"]
     assert warnings == [
         "the runs were made under different jax versions: 0.10.2 (3 runs), not recorded (1 run)",

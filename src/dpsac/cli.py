@@ -342,6 +342,12 @@ def _add_report_parser(sub: Any) -> None:
         "budget], less at the mercy of one evaluation's noise (default: 0, the one evaluation at the budget)",
     )
     rp.add_argument("--seed", type=int, default=0, help="seed of the bootstraps (default: 0)")
+    rp.add_argument(
+        "--no-figures",
+        dest="figures",
+        action="store_false",
+        help="write the tables and summary.json only, with the same numbers: no figure is drawn (seconds each)",
+    )
 
 
 class _TqdmHandler(logging.Handler):

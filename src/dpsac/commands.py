@@ -172,6 +172,7 @@ def cmd_report(ns: argparse.Namespace) -> int:
         seed=ns.seed,
         compare=tuple(parse_pairs(ns.compare)),
         compare_window=ns.compare_window,
+        figures=ns.figures,
     )
     summary = make_report(ns.runs, ns.out, options)
     for warning in summary["provenance"]["warnings"]:

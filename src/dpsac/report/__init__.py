@@ -65,6 +65,8 @@ class ReportOptions:
             (``--compare A:B``).
         compare_window: where > 0, each seed's score in ``compare.md`` is the mean of its evaluations in
             (budget - compare_window, budget] instead of the one at the budget (``--compare-window``).
+        figures: draw curves, aggregate and bias as PNG and PDF; False writes the tables and summary.json
+            alone, with every number the same (``--no-figures``).
     """
 
     bootstrap_band: bool = False  # shade the 95% bootstrap CI of each curve's mean too
@@ -75,6 +77,7 @@ class ReportOptions:
     seed: int = 0  # of the bootstraps, so that a report is reproducible
     compare: tuple[tuple[str, str], ...] = ()  # (A, B) label pairs for compare.md
     compare_window: int = 0  # steps: compare.md's scores averaged over the evaluations in (budget - window, budget]
+    figures: bool = True  # the PNG and PDF figures; the numbers are the same without them
 
     def to_dict(self) -> dict[str, Any]:
         """What summary.json records of the options (the scores given are in its aggregate's normalisers)."""
@@ -85,6 +88,7 @@ class ReportOptions:
             "seed": self.seed,
             "compare": [list(p) for p in self.compare],
             "compare_window": self.compare_window,
+            "figures": self.figures,
         }
 
     def validate(self) -> None:
@@ -245,7 +249,8 @@ def _write_bias(
             options.compare_window,
         )
     )
-    return biases, ["bias.md", *(p.name for p in plot_bias(bgroups, out / "bias", colours(labels)))]
+    figures = plot_bias(bgroups, out / "bias", colours(labels)) if options.figures else []
+    return biases, ["bias.md", *(p.name for p in figures)]
 
 
 def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | None = None) -> dict[str, Any]:
@@ -292,7 +297,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
         if options.bootstrap_band
         else None
     )
-    files = [p.name for p in plot_curves(groups, out / "curves", bands)]
+    files = [p.name for p in plot_curves(groups, out / "curves", bands)] if options.figures else []
     labels, sections = table_sections(groups, options.budgets)
     bgroups, bias_notes = bias_groups(groups)
     sections += bias_sections(bgroups, labels, sorted({g.env for g in groups}), options.budgets)
@@ -314,7 +319,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     if options.compare:
         (out / "compare.md").write_text(compare_markdown(comparisons, compare_notes, header, options.compare_window))
         files.append("compare.md")
-    if agg is not None:
+    if agg is not None and options.figures:
         files += [p.name for p in plot_aggregate(agg, out / "aggregate")]
     summary = _json_safe(
         {
