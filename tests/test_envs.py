@@ -66,9 +66,9 @@ def test_an_env_factory_or_instance_instead_of_an_id(tmp_path: Path) -> None:
         made.append(PointEnv())
         return made[-1]
 
-    cfg = Config(algo="td3", env="my-point", out=str(tmp_path), **TINY)  # type: ignore[arg-type]
+    cfg = Config(algo="sac", env="my-point", out=str(tmp_path), **TINY)  # type: ignore[arg-type]
     d = train(cfg, env=factory, progress=False)
-    assert d == tmp_path / "my-point" / "td3" / "seed_0" and len(made) == 3  # a probe, training, evaluation
+    assert d == tmp_path / "my-point" / "sac" / "seed_0" and len(made) == 3  # a probe, training, evaluation
     assert [r["step"] for r in read_rows(d / "eval.csv")] == ["300"]
     d = train(cfg.replace(env="my-point-instance"), env=PointEnv(horizon=20), progress=False)
     assert read_rows(d / "eval.csv")[0]["lengths"] == "20"
