@@ -21,3 +21,6 @@ if "DPSAC_CACHE_DIR" not in os.environ:
 # so, against 3 min 57 s). JAX reads these when imported, here and in every process a test starts.
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", str(compilation_cache_path()))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
+# One OpenMP thread per process: the suite runs a worker per core, and PyTorch's second thread (SB3's runs)
+# spun on the other worker's core (test_sb3_resume.py: 42 s of CPU, 21 s with one thread)
+os.environ.setdefault("OMP_NUM_THREADS", "1")
