@@ -96,6 +96,8 @@ def test_run_directory_is_complete(runs_root: Path, algo: str) -> None:
 
     status = json.loads((d / "status.json").read_text())
     assert status["state"] == "done" and status["step"] == 2_000 and status["compile_s"] > 0
+    # the warm-up's last step (1,000) updates, and every step after it: as many as progress.csv counts
+    assert status["steps_with_updates"] == 1_001 == sum(int(r["updates"]) for r in progress)
 
     meta = json.loads((d / "checkpoint" / "meta.json").read_text())["meta"]
     assert meta["step"] == 2_000 and meta["buffer"]["size"] == 2_000

@@ -109,7 +109,7 @@ class SB3Run:
             run_dir,
             EVAL_COLUMNS,
             progress_columns(cfg),
-            update_start=cfg.exploration_steps or 0,  # SB3 updates after every step past its learning_starts
+            first_update=(cfg.exploration_steps or 0) + 1,  # SB3 updates after every step past its learning_starts
             population=None,  # SB3 trains one seed at a time, even with --seeds
             purge_step=self.start if resume else None,
         )

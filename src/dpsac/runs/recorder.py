@@ -40,14 +40,14 @@ class Recorder:
         eval_columns: Sequence[str],
         progress_columns: Sequence[str],
         *,
-        update_start: int,
+        first_update: int,
         population: list[int] | None,
         purge_step: int | None,
     ) -> None:
         from dpsac.trackers import Trackers
 
         self.cfg, self.run_dir = cfg, run_dir
-        self.update_start, self.population = update_start, population
+        self.first_update, self.population = first_update, population  # the step whose count first updates
         self.eval_log = CSVLog(run_dir / "eval.csv", eval_columns)
         self.progress_log = CSVLog(run_dir / "progress.csv", progress_columns)
         self.trackers = Trackers(cfg, run_dir, purge_step=purge_step)  # TensorBoard, and W&B
@@ -64,7 +64,7 @@ class Recorder:
                 "compile_s": clock.compile_s,
                 "train_time_s": round(clock.train_time, 3),
                 "sps": round(clock.step / clock.train_time, 2) if clock.train_time > 0 else None,
-                "steps_with_updates": max(clock.step - self.update_start, 0),
+                "steps_with_updates": max(clock.step - self.first_update + 1, 0),
                 "population": self.population,
                 "error": error,
                 "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),

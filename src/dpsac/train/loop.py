@@ -91,7 +91,7 @@ class Trainer:
                 lane.run_dir,
                 eval_columns,
                 progress_columns,
-                update_start=self.update_start,
+                first_update=self.update_start,  # the step that ends the warm-up updates too
                 population=population,
                 purge_step=self.clock.step if resume else None,
             )
