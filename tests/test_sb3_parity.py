@@ -38,7 +38,7 @@ from dpsac.agents import make_agent
 from dpsac.config import resolve
 from dpsac.envs import make_env
 from dpsac.peers.sb3_model import policy_layers, sb3_model
-from dpsac.train import episode_seed
+from dpsac.train import DivergenceError, episode_seed
 
 B = 64  # minibatch
 HIDDEN = (64, 64)
@@ -675,3 +675,25 @@ def test_an_sb3_runs_progress_csv_holds_sb3s_own_training_metrics(
     for row, part in zip(rows[4:], (current[:50], current[50:]), strict=True):
         assert float(row["entropy"]) == pytest.approx(-np.mean(part), abs=1e-5)
         assert 0.0 < float(row["alpha"]) < cfg.init_alpha  # tuned down from 0.2: the entropy is above -dim(A)
+
+
+@pytest.mark.parametrize("algo", ["sac", "td3"])
+def test_an_sb3_run_that_diverges_stops_as_dpsacs_runs_do(algo: str, tmp_path: Path) -> None:
+    """NaN rewards from step 151 on: SB3 fails on its NaN parameters before the next progress row; the run says
+    it diverged (status.json, divergence.json, DivergenceError) and keeps its last good checkpoint."""
+    cfg = Config(
+        algo=algo,  # type: ignore[arg-type]
+        impl="sb3", env="toy_envs:NaNRewardEnv", out=str(tmp_path), total_steps=400, exploration_steps=100,
+        batch_size=32, hidden=(16, 16), eval_every=100, eval_episodes=1, checkpoint_every=100, log_every=50,
+    )  # fmt: skip
+    with pytest.raises(DivergenceError, match=r"^run diverged at step 15\d: critic_loss.* SB3 then failed: "):
+        train(cfg, progress=False)
+    d = tmp_path / "toy_envs_NaNRewardEnv" / f"sb3-{algo}" / "seed_0"
+    diag = runs.read_json(d / "divergence.json")
+    assert (
+        150 < diag["step"] < 160 and diag["non_finite"][0] == "critic_loss" and diag["metrics"]["critic_loss"] == "nan"
+    )
+    status = runs.read_json(d / "status.json")
+    assert (status["state"], status["step"], status["error"]) == ("diverged", diag["step"], None)
+    assert runs.load_checkpoint(d)[1]["step"] == 100  # the last good checkpoint is kept
+    assert [int(r["step"]) for r in runs.read_csv(d / "progress.csv")] == [50, 100, 150]  # no row of NaN

@@ -103,6 +103,9 @@ class SB3Run:
         self.start, self.train_time, self.last_eval = self._resume() if resume else (0, 0.0, None)
         self.signal: int | None = None  # a stop signal to honour before the next step (``deferred_signals``)
         self.halted_at: int | None = None  # the step a signal stopped the run at
+        self.divergence: str | None = None  # why the run stopped on non-finite figures, for the DivergenceError
+        # TD3's actor loss is absent from a window without an actor update: not a divergence (as dpsac's)
+        self.sparse = {"policy_loss"} if cfg.algo == "td3" else set()
         runs.truncate_logs(run_dir, self.start)
         self.record = runs.Recorder(
             cfg,
@@ -154,16 +157,27 @@ class SB3Run:
                     reset_num_timesteps=self.start == 0,
                     progress_bar=False,
                 )
+            if self.halted_at is None and self.divergence is None:
+                self._log_progress(self.step)  # the last update's row: no step follows it
+            if self.divergence is not None:
+                raise health.DivergenceError(self.divergence)
             if self.halted_at is not None:
                 assert self.signal is not None
                 raise Interrupted(self.signal, self.halted_at)
-            self._log_progress(self.step)  # the last update's row: no step follows it
             step = self.step
             self._checkpoint(step)
             self.record.policy(self.spaces, policy_layers(self.model), step)
             self.record.status("done", self.clock(step), self.last_eval)
+        except health.DivergenceError:
+            raise  # status.json already says "diverged", at the step it did
         except BaseException as e:
-            state = "interrupted" if isinstance(e, KeyboardInterrupt | Interrupted) else "failed"
+            interrupted = isinstance(e, KeyboardInterrupt | Interrupted)
+            # SB3 often fails on the NaN parameters (a Normal of NaN) before the next progress row shows them
+            if not interrupted:
+                self._take_update()
+                if self._diverged(self.step):
+                    raise health.DivergenceError(f"{self.divergence}; SB3 then failed: {e}") from e
+            state = "interrupted" if interrupted else "failed"
             step = self.halted_at if self.halted_at is not None else self.step
             self.record.status(state, self.clock(step), self.last_eval, error=str(e))
             raise
@@ -177,7 +191,7 @@ class SB3Run:
     def at_step(self, step: int, infos: list[dict[str, Any]]) -> bool:
         """SB3 took ``step``: the episodes it ended, and the evaluation when due; False stops SB3's loop before
         it stores the step (a halt: the checkpoint holds the step before it)."""
-        if self.halted_at is not None:
+        if self.halted_at is not None or self.divergence is not None:
             return False
         for info in infos:  # SB3's Monitor adds the episode's return and length at its end
             if "episode" in info:
@@ -191,6 +205,8 @@ class SB3Run:
         """SB3 is to take the step after ``step``, its update of ``step`` done: the progress row, the checkpoint,
         and a stop that a signal asked for."""
         self._log_progress(step)
+        if self.divergence is not None:
+            return  # the last good checkpoint stays; at_step stops SB3's loop
         halting = self.signal is not None
         if step != self.start and (step % self.cfg.checkpoint_every == 0 or halting):
             self._checkpoint(step)
@@ -231,8 +247,19 @@ class SB3Run:
             "train_length": float(np.mean(self.lengths)) if self.lengths else "",
             **health.window_means(self.window, 1)[0],
         }
+        if self._diverged(step):
+            return  # as dpsac's runs: the row is not written
         self.record.progress(row)
         self._open_window(step, t)
+
+    def _diverged(self, step: int) -> bool:
+        """Whether the window's figures became non-finite; if so, divergence.json and status.json say so."""
+        metrics = health.window_means(self.window, 1)[0]
+        bad = health.non_finite(metrics, self.sparse)
+        if bad:
+            self.divergence = self.record.divergence(step, bad, metrics)
+            self.record.status("diverged", self.clock(step), self.last_eval)
+        return bool(bad)
 
     def _evaluate(self, step: int) -> None:
         """dpsac's evaluation of SB3's deterministic policy: eval.csv's row, and status.json."""

@@ -19,8 +19,9 @@ from dpsac import runs
 from dpsac.config import Config, ConfigError, resolve
 from dpsac.envs import EnvFactory, check_spaces, make_env
 from dpsac.evaluate import EVAL_COLUMNS
+from dpsac.train.health import DivergenceError
 from dpsac.train.lanes import episode_seed
-from dpsac.train.loop import DivergenceError, EvalCallback, Trainer
+from dpsac.train.loop import EvalCallback, Trainer
 from dpsac.train.signals import Interrupted, deferred_signals
 from dpsac.train.task_process import check_sendable
 

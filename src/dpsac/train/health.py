@@ -13,6 +13,10 @@ import numpy as np
 Window = dict[str, tuple[Any, Any]]
 
 
+class DivergenceError(RuntimeError):
+    """A loss, Q-value or temperature became non-finite; the run stopped and wrote diagnostics."""
+
+
 def empty_window(shapes: Mapping[str, tuple[int, ...]], seeds: int) -> Window:
     import jax.numpy as jnp
 

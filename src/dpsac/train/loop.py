@@ -20,6 +20,7 @@ from dpsac.envs import EnvFactory, EnvSource
 from dpsac.evaluate import EVAL_COLUMNS
 from dpsac.train import checkpoints, health
 from dpsac.train.evaluation import bias_columns, evaluate
+from dpsac.train.health import DivergenceError
 from dpsac.train.lanes import Lane, stack
 from dpsac.train.signals import Interrupted
 from dpsac.train.step import Step, buffer_on_device
@@ -28,10 +29,6 @@ log = logging.getLogger("dpsac")
 
 # Called with each evaluation's row; returning False stops the run (as Stable-Baselines3's callbacks do).
 EvalCallback = Callable[[dict[str, Any]], "bool | None"]
-
-
-class DivergenceError(RuntimeError):
-    """A loss, Q-value or temperature became non-finite; the run stopped and wrote diagnostics."""
 
 
 class Trainer:
