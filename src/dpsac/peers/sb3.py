@@ -175,7 +175,7 @@ class SB3Run:
             # SB3 often fails on the NaN parameters (a Normal of NaN) before the next progress row shows them
             if not interrupted:
                 self._take_update()
-                if self._diverged(self.step):
+                if self._diverged(self.step, health.window_means(self.window, 1)[0]):
                     raise health.DivergenceError(f"{self.divergence}; SB3 then failed: {e}") from e
             state = "interrupted" if interrupted else "failed"
             step = self.halted_at if self.halted_at is not None else self.step
@@ -237,6 +237,7 @@ class SB3Run:
             return
         t = self.clock(step).train_time
         dt = t - self.window_time
+        metrics = health.window_means(self.window, 1)[0]
         row: dict[str, Any] = {
             "step": step,
             "wall_time": round(t, 3),
@@ -245,16 +246,15 @@ class SB3Run:
             "episodes": self.model._episode_num,
             "train_return": float(np.mean(self.returns)) if self.returns else "",
             "train_length": float(np.mean(self.lengths)) if self.lengths else "",
-            **health.window_means(self.window, 1)[0],
+            **metrics,
         }
-        if self._diverged(step):
+        if self._diverged(step, metrics):
             return  # as dpsac's runs: the row is not written
         self.record.progress(row)
         self._open_window(step, t)
 
-    def _diverged(self, step: int) -> bool:
-        """Whether the window's figures became non-finite; if so, divergence.json and status.json say so."""
-        metrics = health.window_means(self.window, 1)[0]
+    def _diverged(self, step: int, metrics: dict[str, float]) -> bool:
+        """Whether the window's ``metrics`` became non-finite; if so, divergence.json and status.json say so."""
         bad = health.non_finite(metrics, self.sparse)
         if bad:
             self.divergence = self.record.divergence(step, bad, metrics)
