@@ -51,6 +51,27 @@ def test_a_few_frames_of_hopper_render_headless_into_an_mp4(gl: None, tmp_path: 
     assert sorted(p.name for p in tmp_path.iterdir()) == ["hopper.mp4"]  # the temporary file is gone
 
 
+@pytest.mark.parametrize(("suffix", "frames", "fps"), [(".webm", 12, 125.0), (".gif", 3, 25.0)])
+def test_a_webm_keeps_every_frame_and_a_gif_every_fifth_in_real_time(
+    gl: None, tmp_path: Path, suffix: str, frames: int, fps: float
+) -> None:
+    env = video.render_env("Hopper-v5", (96, 64))
+    path = tmp_path / f"hopper{suffix}"
+    with video.record(env, path) as recorder:
+        recorder.reset(seed=0)
+        for _ in range(11):
+            recorder.step(np.zeros(3, np.float32))
+    assert recorder.frames == 12
+    if suffix == ".gif":  # Hopper renders 125 frames a second: a GIF keeps frames 0, 5 and 10, each for 40 ms
+        gif = iio.mimread(path, format="GIF")
+        assert len(gif) == frames and np.asarray(gif[0]).shape[:2] == (64, 96)
+        assert iio.get_reader(path, format="GIF").get_meta_data()["duration"] == 1000 / fps
+    else:
+        n, size, rate, first = read_video(path)
+        assert (n, size, rate) == (frames, (96, 64), fps) and first.std() > 10
+    assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
 def test_a_failed_recording_leaves_no_file(gl: None, tmp_path: Path) -> None:
     env = video.render_env("Hopper-v5", (32, 32))
     with pytest.raises(RuntimeError, match="policy failed"), video.record(env, tmp_path / "x.mp4") as recorder:
@@ -84,8 +105,8 @@ def test_eval_video_command(tmp_path: Path) -> None:
 
 
 def test_video_refuses_bad_paths_before_rendering(tmp_path: Path) -> None:
-    with pytest.raises(ConfigError, match=r"must end in \.mp4"):
-        video.check_path(tmp_path / "x.gif")
+    with pytest.raises(ConfigError, match=r"'.*x\.avi' is invalid: the name must end in \.mp4, \.webm, \.gif"):
+        video.check_path(tmp_path / "x.avi")
     with pytest.raises(ConfigError, match="is not a directory"):
         video.check_path(tmp_path / "missing" / "x.mp4")
 

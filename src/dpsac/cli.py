@@ -118,8 +118,9 @@ def build_parser() -> argparse.ArgumentParser:
     vid.add_argument(
         "--video",
         type=Path,
-        metavar="PATH.mp4",
-        help="also render the episodes, headless, into this mp4 (MUJOCO_GL: egl with a GPU, else osmesa)",
+        metavar="PATH",
+        help="also render the episodes, headless, into this .mp4, .webm or .gif (a GIF keeps at most 25 frames a "
+        "second; MUJOCO_GL: egl with a GPU, else osmesa)",
     )
     vid.add_argument(
         "--video-size",

@@ -1,4 +1,5 @@
-"""Videos of evaluation episodes: MuJoCo's offscreen renderer, headless, into an mp4 through imageio-ffmpeg.
+"""Videos of evaluation episodes: MuJoCo's offscreen renderer, headless, into an mp4 or a WebM through
+imageio-ffmpeg, or into an animated GIF (at most ``GIF_FPS`` frames a second, for pages that play no video).
 
 Rendering needs an OpenGL that works without a display: EGL where there is a GPU (Debian package libegl1),
 OSMesa on the CPU (libosmesa6). MuJoCo picks it from ``MUJOCO_GL``; an explicit setting is kept.
@@ -9,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import ctypes.util
 import importlib.util
+import math
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,6 +24,9 @@ from dpsac.envs import _make_raw
 
 GL_PACKAGES = {"egl": "libegl1", "osmesa": "libosmesa6"}
 GL_LIBRARIES = {"egl": "EGL", "osmesa": "OSMesa"}  # as ctypes.util.find_library names them
+# the encoder of each kind of file: ffmpeg's for the videos, Pillow's (through imageio) for the GIF
+CODECS = {".mp4": "libx264", ".webm": "libvpx-vp9", ".gif": "pillow"}
+GIF_FPS = 25  # a GIF's frame delay is in hundredths of a second, and browsers slow down delays under 0.02 s
 
 
 def _missing_gl(backend: str, reason: str) -> str:
@@ -46,8 +51,8 @@ def headless_gl() -> str:
 
 
 def check_path(path: Path) -> None:
-    if path.suffix != ".mp4":
-        raise ConfigError(f"video={str(path)!r} is invalid: the name must end in .mp4")
+    if path.suffix not in CODECS:
+        raise ConfigError(f"video={str(path)!r} is invalid: the name must end in {', '.join(CODECS)}")
     if not path.parent.is_dir():
         raise ConfigError(f"video={str(path)!r} is invalid: {str(path.parent)!r} is not a directory")
 
@@ -109,19 +114,51 @@ class FrameRecorder(gym.Wrapper):
         return out
 
 
-@contextlib.contextmanager
-def record(env: gym.Env, path: str | Path, fps: float | None = None) -> Iterator[FrameRecorder]:
-    """Record every frame of ``env`` while in the block into the mp4 ``path``, written whole or not at all.
+class GifWriter:
+    """Keeps every ``every``-th frame and writes them as one looping GIF when closed."""
 
-    ``fps`` defaults to the task's own rate (``render_fps``), so the video plays in real time.
-    """
+    def __init__(self, path: Path, fps: float, every: int) -> None:
+        self.path, self.fps, self.every = path, fps, every
+        self.frames: list[np.ndarray] = []
+        self.seen = 0
+
+    def append_data(self, frame: np.ndarray) -> None:
+        if self.seen % self.every == 0:
+            self.frames.append(frame)
+        self.seen += 1
+
+    def close(self) -> None:
+        import imageio.v2 as iio
+
+        if self.frames:
+            iio.mimsave(self.path, self.frames, format="GIF", duration=1000 / self.fps, loop=0)
+
+
+def _writer(path: Path, rate: float) -> Any:
     import imageio.v2 as iio
 
+    if path.suffix == ".gif":
+        every = max(1, math.ceil(rate / GIF_FPS))  # real time still: fewer frames, each shown longer
+        return GifWriter(path, rate / every, every)
+    # macro_block_size=2: the encoders' yuv420p needs even sides; imageio's default 16 would resize more sizes
+    params = ["-crf", "36", "-b:v", "0"] if path.suffix == ".webm" else None  # VP9's constant quality mode
+    return iio.get_writer(
+        path, format="FFMPEG", mode="I", fps=rate, codec=CODECS[path.suffix], macro_block_size=2, output_params=params
+    )
+
+
+@contextlib.contextmanager
+def record(env: gym.Env, path: str | Path, fps: float | None = None) -> Iterator[FrameRecorder]:
+    """Record every frame of ``env`` while in the block into ``path`` (.mp4, .webm or .gif), written whole or
+    not at all.
+
+    ``fps`` defaults to the task's own rate (``render_fps``), so the video plays in real time; a GIF keeps every
+    n-th frame so that it plays at most ``GIF_FPS`` frames a second, in real time too.
+    """
     path = Path(path)
     rate = fps or env.metadata.get("render_fps") or 30
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # ffmpeg picks the container by the suffix
-    # macro_block_size=2: the encoder's yuv420p needs even sides; imageio's default 16 would resize more sizes
-    writer = iio.get_writer(tmp, format="FFMPEG", mode="I", fps=rate, codec="libx264", macro_block_size=2)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")  # the writer picks the format by the suffix
+    writer = _writer(tmp, rate)
     done = False
     try:
         yield FrameRecorder(env, writer)
