@@ -119,7 +119,7 @@ class GifWriter:
 
     def __init__(self, path: Path, fps: float, every: int) -> None:
         self.path, self.fps, self.every = path, fps, every
-        self.frames: list[np.ndarray] = []
+        self.frames: list[Any] = []  # as imageio types them
         self.seen = 0
 
     def append_data(self, frame: np.ndarray) -> None:
