@@ -1,0 +1,173 @@
+"""The project's trained agents: the median seed's final policy of each task and label of a study.
+
+    python experiments/agents.py [docs/study/runs] --policies ~/study/runs [--out agents] [--page docs/agents.md]
+        [--videos docs/img/agents]
+
+For each task and label under RECORDS, the seeds are ranked by their evaluation at the budget (the mean return of
+the final policy's evaluation episodes, eval.csv's last row: the policy that is kept is that one) and the lower
+median is taken (rank 5 of 10; ties go to the lower seed). Its policy.json and policy.safetensors, from the run
+directory under POLICIES (the records in the repository hold no policies), are copied into OUT/<task>/<label>/
+with the run's config.json (so that ``dpsac eval OUT/<task>/<label>`` replays the run's own evaluation episodes)
+and agent.json (the score, the seed, where the run's records are). The page lists them. With --videos, each
+task's DP-SAC agent plays the first episode of its recorded evaluation into VIDEOS/<task>.webm, and into
+VIDEOS/<task>.gif, smaller, for pages that play no video.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+from dpsac.config import ConfigError
+from dpsac.report.load import RunData, load_runs
+from dpsac.runs import atomic_write_bytes
+
+AGENT_FILES = ("policy.json", "policy.safetensors", "config.json")
+LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
+RULE = "the lower median of the seeds' evaluations at the budget (rank 5 of 10; ties go to the lower seed)"
+
+
+def final_score(run: RunData) -> tuple[int, float, float, list[float]]:
+    """The final evaluation: its step, mean and S.D. of the episode returns, and the returns."""
+    with open(run.path / "eval.csv", newline="") as f:
+        last = list(csv.DictReader(f))[-1]
+    returns = [float(x) for x in last["returns"].split()]
+    return int(last["step"]), float(last["return_mean"]), float(last["return_std"]), returns
+
+
+def median_run(runs: list[RunData]) -> RunData:
+    """The lower median of ``runs`` by their final evaluation's mean return, ties to the lower seed."""
+    ranked = sorted(runs, key=lambda r: (final_score(r)[1], r.seed))
+    return ranked[(len(ranked) - 1) // 2]
+
+
+def pick(records: Path) -> dict[tuple[str, str], tuple[RunData, int]]:
+    """(task, label) -> (the median run, how many seeds it was picked from); finished runs only."""
+    groups: dict[tuple[str, str], list[RunData]] = {}
+    for run in load_runs(records):
+        if run.finished:
+            groups.setdefault((run.env, run.label), []).append(run)
+    if not groups:
+        raise ConfigError(f"records={str(records)!r} is invalid: it holds no finished run")
+    return {key: (median_run(runs), len(runs)) for key, runs in sorted(groups.items())}
+
+
+def copy_agent(run: RunData, n_seeds: int, records: Path, policies: Path, out: Path) -> dict[str, Any]:
+    source = policies / run.path.relative_to(records)
+    missing = [n for n in AGENT_FILES[:2] if not (source / n).exists()]
+    if missing:
+        raise ConfigError(f"policies={str(policies)!r} is invalid: {str(source)!r} lacks {', '.join(missing)}")
+    dest = out / run.env / run.label
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in AGENT_FILES:
+        atomic_write_bytes(dest / name, ((source if name != "config.json" else run.path) / name).read_bytes())
+    step, mean, std, returns = final_score(run)
+    config = json.loads((run.path / "config.json").read_text())
+    agent = {
+        "task": run.env,
+        "label": run.label,
+        "algo": config["config"]["algo"],
+        "seed": run.seed,
+        "steps": step,
+        "return_mean": mean,
+        "return_std": std,
+        "returns": returns,
+        "picked_from": n_seeds,
+        "rule": RULE,
+        "records": str(run.path),
+        "git_commit": config.get("git_commit"),
+    }
+    atomic_write_bytes(dest / "agent.json", (json.dumps(agent, indent=2) + "\n").encode())
+    return agent
+
+
+def videos(agents: list[dict[str, Any]], out: Path, where: Path) -> None:
+    """Each task's DP-SAC agent, the first episode of its recorded evaluation: a WebM and a small GIF."""
+    from dpsac import load_policy, video
+    from dpsac.evaluate import eval_seed, run_episodes
+
+    where.mkdir(parents=True, exist_ok=True)
+    for a in agents:
+        if a["label"] != "dpsac":
+            continue
+        policy = load_policy(out / a["task"] / a["label"])
+        for suffix, size in ((".webm", (320, 240)), (".gif", (200, 150))):
+            env = video.render_env(a["task"], size)
+            with video.record(env, where / f"{a['task']}{suffix}") as recorder:
+                returns, _ = run_episodes(policy, recorder, 1, eval_seed(a["seed"]))
+            print(f"{where / a['task']}{suffix}: return {returns[0]:.1f} (recorded {a['returns'][0]:.1f})")
+
+
+def page(agents: list[dict[str, Any]], out: Path) -> str:
+    rows = "\n".join(
+        f"| {a['task']} | {LABELS.get(a['label'], a['label'])} | {a['return_mean']:.0f} ± {a['return_std']:.0f} "
+        f"| {a['seed']} of {a['picked_from']} | {a['steps']:,} | `{out}/{a['task']}/{a['label']}` |"
+        for a in agents
+    )
+    return f"""# Trained agents
+
+Trained policies to try without training first: for each of the four tasks, SAC and DP-SAC after 100,000 steps
+of [the study of DP-SAC against SAC](study/README.md), each the seed whose score is the median of its 10 seeds.
+Each folder holds the policy and the run's own configuration; the score is the run's last evaluation (the mean
+return ± S.D. of its evaluation episodes), which `dpsac eval` replays.
+
+| task | algorithm | return | seed | steps | folder |
+|---|---|---|---|---|---|
+{rows}
+
+Run one, or record a video of it (needs `dpsac[video]` and, on a machine without a GPU, `libosmesa6`):
+
+```bash
+dpsac eval {out}/Hopper-v5/dpsac --episodes 10
+dpsac eval {out}/Hopper-v5/dpsac --episodes 1 --video hopper.mp4
+```
+
+From Python, with numpy only:
+
+```python
+import gymnasium as gym
+from dpsac import load_policy
+
+policy = load_policy("{out}/Hopper-v5/dpsac")
+env = gym.make("Hopper-v5")
+obs, _ = env.reset(seed=0)
+action = policy(obs)
+```
+
+`dpsac export {out}/Hopper-v5/dpsac --format onnx` writes it for ONNX Runtime ([Using a trained
+agent](using.md)).
+
+Which seed: {RULE}. Each folder's `agent.json` names the run's records in the repository and the commit that
+trained it. `tests/test_trained_agents.py` loads every agent and replays the first episodes of its last
+evaluation.
+"""
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("records", type=Path, nargs="?", default=Path("docs/study/runs"))
+    parser.add_argument("--policies", type=Path, required=True, help="the run directories with their policies")
+    parser.add_argument("--out", type=Path, default=Path("agents"))
+    parser.add_argument("--page", type=Path, default=Path("docs/agents.md"))
+    parser.add_argument("--videos", type=Path, help="write each task's DP-SAC agent's first episode here")
+    args = parser.parse_args()
+    try:
+        chosen = pick(args.records)
+        agents = [copy_agent(run, n, args.records, args.policies, args.out) for run, n in chosen.values()]
+    except ConfigError as e:
+        raise SystemExit(f"agents: {e}") from e
+    for stale in {d for d in args.out.glob("*/*") if d.is_dir()} - {args.out / a["task"] / a["label"] for a in agents}:
+        shutil.rmtree(stale)
+    atomic_write_bytes(args.page, page(agents, args.out).encode())
+    for a in agents:
+        print(f"{a['task']} {a['label']}: seed {a['seed']} of {a['picked_from']}, {a['return_mean']:.1f}")
+    if args.videos is not None:
+        videos(agents, args.out, args.videos)
+
+
+if __name__ == "__main__":
+    main()
