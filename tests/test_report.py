@@ -677,3 +677,19 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
         if c["env"] == "Hopper-v5"
     ]
     assert s["window"] == 0 and s["b_stat"]["mean"] == pytest.approx(110.0)
+
+
+def test_pages_name_paths_relative_to_the_working_directory_or_the_home_never_a_home_in_full(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dpsac.report import shown_path
+
+    home, work = tmp_path / "home" / "someone", tmp_path / "home" / "someone" / "repo"
+    work.mkdir(parents=True)
+    monkeypatch.setenv("HOME", str(home))
+    monkeypatch.chdir(work)
+    assert shown_path(str(work / "docs" / "runs")) == "docs/runs"
+    assert shown_path(str(home / "parity" / "runs")) == "~/parity/runs"
+    assert shown_path("/srv/runs") == "/srv/runs" and shown_path("runs") == "runs"
+    assert shown_path("--seeds") == "--seeds"  # a sweep's other arguments pass through
+    assert shown_path(str(home)) == str(home)  # the home itself: "~/" alone would read as a typo

@@ -122,6 +122,18 @@ def parse_scores(kind: str, items: Sequence[str]) -> dict[str, float]:
     return out
 
 
+def shown_path(text: str) -> str:
+    """A path as a page shows it: relative inside the working directory, ``~/...`` under the home directory
+    (a report's pages are often committed, and should name no one's home), otherwise as it is."""
+    path = Path(text)
+    if not path.is_absolute():
+        return text
+    for base, shown in ((Path.cwd(), ""), (Path.home(), "~/")):
+        if path.is_relative_to(base) and path != base:
+            return shown + str(path.relative_to(base))
+    return text
+
+
 def provenance_lines(p: Mapping[str, Any]) -> list[str]:
     """The provenance as Markdown lines: enough to say how the numbers were made and rerun them."""
     lines = [
@@ -133,7 +145,7 @@ def provenance_lines(p: Mapping[str, Any]) -> list[str]:
     ]
     for s in p["sweeps"]:
         argv = s["argv"] or []
-        command = " ".join(["dpsac", *argv[1:]]) if argv else "?"
+        command = " ".join(["dpsac", *map(shown_path, argv[1:])]) if argv else "?"
         took = (
             "no end recorded: still running, or killed"
             if s["wall_s"] is None
@@ -216,7 +228,7 @@ def _header(runs_dir: str | Path, all_runs: Sequence[RunData], groups: Sequence[
     """The lines every page of the report opens with: what it was made from, and how."""
     states = {s: sum(r.state == s for r in all_runs) for s in sorted({r.state for r in all_runs})}
     return [
-        f"From `{runs_dir}`, {time.strftime('%Y-%m-%d %H:%M')}: {len(all_runs)} runs ("
+        f"From `{shown_path(str(runs_dir))}`, {time.strftime('%Y-%m-%d %H:%M')}: {len(all_runs)} runs ("
         + ", ".join(f"{n} {s}" for s, n in states.items())
         + f"), {len({g.env for g in groups})} task(s), labels: "
         + ", ".join(dict.fromkeys(display(g.label) for g in groups))
