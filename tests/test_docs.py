@@ -151,3 +151,15 @@ def test_docs_name_each_ambiguity_and_its_option() -> None:
         assert f"## {label}:" in text, label
     for flag in ("--select", "--select-scope", "--alpha-per-policy", "--eval-policy", "--batch-size", "--env"):
         assert f"`{flag}" in text, flag
+
+
+# a reader has the repository only: no page, source file or script names a path of the machine it was written on
+OUTSIDE = re.compile(r"\.\./shared\b|(?<![\w~])/(?:root|home|work)/")
+
+
+def test_no_page_or_source_names_a_path_outside_the_repository() -> None:
+    sources = [p for d in ("src", "scripts", "benchmarks", "experiments", "tests") for p in (ROOT / d).rglob("*")]
+    files = [*PAGES, *(p for p in sources if p.suffix in (".py", ".sh", ".md") and p.name != "test_docs.py")]
+    lines = ((p, n, ln) for p in files for n, ln in enumerate(p.read_text().splitlines(), 1))
+    found = [f"{name(p)}:{n}" for p, n, ln in lines if OUTSIDE.search(ln)]
+    assert not found, found
