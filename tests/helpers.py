@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import csv
 import itertools
+import json
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +31,19 @@ SHORT: dict[str, Any] = dict(
 
 def short_run(out: Path, algo: str, **overrides: Any) -> Path:
     return train(Config(algo=algo, out=str(out), **{**SHORT, **overrides}), progress=False)  # type: ignore[arg-type]
+
+
+def dpsac_eval(run_dir: Path, episodes: int) -> dict[str, Any]:
+    """`dpsac eval RUN_DIR --episodes N --json` in a process of its own, as a user runs it; its JSON result."""
+    out = subprocess.run(
+        [sys.executable, "-m", "dpsac.cli", "eval", str(run_dir), "--episodes", str(episodes), "--json"],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    result: dict[str, Any] = json.loads(out.stdout)
+    return result
 
 
 def read_rows(path: Path) -> list[dict[str, str]]:

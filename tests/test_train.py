@@ -6,7 +6,6 @@ import hashlib
 import json
 import math
 import shutil
-import subprocess
 import sys
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from dpsac import Config, ConfigError, load_policy, train
 from dpsac.runs import CPU_ISA, LOCK_FILE
 from dpsac.train import EVAL_COLUMNS
 
-from helpers import SHORT, read_rows, short_run, without
+from helpers import SHORT, dpsac_eval, read_rows, short_run, without
 
 ALGOS = ["dpsac", "sac", "td3"]
 
@@ -166,14 +165,7 @@ def test_another_seed_differs(runs_root: Path, tmp_path: Path) -> None:
 
 def test_dpsac_eval_command(runs_root: Path) -> None:
     d = run_dir(runs_root, "dpsac")
-    out = subprocess.run(
-        [sys.executable, "-m", "dpsac.cli", "eval", str(d), "--episodes", "2", "--json"],
-        capture_output=True,
-        text=True,
-        timeout=120,
-        check=True,
-    )
-    result = json.loads(out.stdout)
+    result = dpsac_eval(d, 2)
     assert result["episodes"] == 2 and len(result["returns"]) == 2 and result["step"] == 2_000
     # the same initial states as the run's own evaluations: the numpy policy reproduces the final evaluation
     last = read_rows(d / "eval.csv")[-1]
