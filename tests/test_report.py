@@ -17,39 +17,7 @@ from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutat
 from dpsac.report.load import load_runs
 from dpsac.report.stats import make_groups
 
-EVAL_HEADER = "step,return_mean,return_std,returns,lengths,wall_time\n"
-
-
-def write_run(
-    root: Path,
-    env: str,
-    label: str,
-    seed: int,
-    evals: list[tuple[int, float]],
-    state: str = "done",
-    step: int | None = None,
-    total: int = 300_000,
-    algo: str | None = None,
-    bias: list[dict[str, float]] | None = None,
-) -> Path:
-    """``bias``: the bias diagnostic's columns of each evaluation (one dict per row, the same keys in each)."""
-    d = root / env / label / f"seed_{seed}"
-    d.mkdir(parents=True)
-    extra = bias or [{} for _ in evals]
-    cols = list(extra[0]) if extra else []
-    rows = "".join(
-        f"{s},{r!r},0.0,{r!r} {r!r},1000 1000,{s / 1000}" + "".join(f",{extra[i][c]!r}" for c in cols) + "\n"
-        for i, (s, r) in enumerate(evals)
-    )
-    (d / "eval.csv").write_text(EVAL_HEADER.rstrip("\n") + "".join(f",{c}" for c in cols) + "\n" + rows)
-    config = {"env": env, "algo": algo or label, "seed": seed, "total_steps": total}
-    hardware = {"cpu": "Some CPU", "cpu_count": 2, "jax_backend": "cpu"}
-    provenance = {"git_commit": "abc123", "versions": {"dpsac": "0.1.0"}, "hardware": hardware}
-    (d / "config.json").write_text(json.dumps({"config": config, **provenance}))
-    reached = step if step is not None else (evals[-1][0] if evals else 0)
-    status = {"state": state, "step": reached, "total_steps": total, "train_time_s": 30.0}
-    (d / "status.json").write_text(json.dumps(status))
-    return d
+from helpers import write_run
 
 
 def write_fixture(root: Path) -> Path:
