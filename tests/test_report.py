@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -389,7 +390,8 @@ def test_bias_diagnostic_is_reported_per_label_and_budget(tmp_path: Path) -> Non
     assert plain["files"] == [f for f in summary["files"] if not f.endswith((".png", ".pdf"))]
     for key in ("groups", "bias_scales", "aggregate", "notes"):
         assert plain[key] == summary[key], key
-    assert (bare / "bias.md").read_text().split("\n", 1)[1] == text.split("\n", 1)[1]  # all but the header's clock
+    clock = re.compile(r"\d{4}-\d\d-\d\d \d\d:\d\d")  # the header's, which may tick between the two reports
+    assert clock.sub("T", (bare / "bias.md").read_text()) == clock.sub("T", text)
 
 
 def test_bias_comparison_is_the_difference_of_the_labels_means_with_an_interval(tmp_path: Path) -> None:
