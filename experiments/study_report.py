@@ -1,13 +1,16 @@
 """The study's results page from its records, by the analysis its plan fixes (docs/study/plan.md).
 
-    python experiments/study_report.py [docs/study/runs] [--out docs/study]
+    python experiments/study_report.py [docs/study/runs] [--out docs/study] [--readme README.md]
+        [--videos docs/img/agents]
 
 Two reports of the runs: the primary score (each seed's mean over its evaluations in (75k, 100k]: `dpsac report
 RUNS --out OUT --budgets 100000 --compare dpsac:sac --compare-window 25000 --bootstrap-band`) into OUT, and the
 secondary (the evaluation at 100k) into OUT/at-budget. Then OUT/README.md: the answer per task by the plan's
 verdict rule, the Table 2-shaped table beside the paper's figures at 1M steps (and TD3's 100k figures where the
 parity runs have them), the figures, and the commands. Whatever follows the marker line in an existing README.md
-(the hand-written part of the page) is kept as it is.
+(the hand-written part of the page) is kept as it is. Each task's video of its DP-SAC agent (VIDEOS/<task>.webm,
+written by experiments/agents.py) is embedded where it exists. With --readme, the block between README_START and
+README_END in that file becomes the short table of the verdicts, for the project's landing page.
 """
 
 from __future__ import annotations
@@ -15,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +38,9 @@ PAPER = {
 }
 TD3_CONTEXT = Path("docs/parity/td3/summary.json")  # TD3's parity runs at 100k, where they exist
 MARKER = "<!-- Everything below this line is written by hand; experiments/study_report.py keeps it. -->"
+README_START = "<!-- the study's verdicts: experiments/study_report.py --readme writes from here -->"
+README_END = "<!-- to here -->"
+VIDEOS = Path("docs/img/agents")
 
 
 def report(runs: Path, out: Path, window: int, reps: int) -> dict[str, Any]:
@@ -131,7 +138,61 @@ def table(primary: dict[str, dict[str, Any]], secondary: dict[str, dict[str, Any
     return lines
 
 
-def page(runs: Path, out: Path, reps: int = REPS) -> str:
+def readme_block(primary: dict[str, dict[str, Any]], done: int, complete: bool) -> list[str]:
+    """The landing page's table: each task's means, the difference with its interval, and the verdict."""
+    lines = [
+        ("After 100,000 steps" if complete else f"So far ({done} of {2 * SEEDS * len(TASKS)} runs done)")
+        + ", DP-SAC against SAC, each seed scored by its mean evaluation return over (75k, 100k]:",
+        "",
+        "| task | SAC, mean ± S.D. (n) | DP-SAC, mean ± S.D. (n) | DP-SAC − SAC [95% CI] | verdict |",
+        "|---|---|---|---|---|",
+    ]
+    for env in TASKS:
+        c = primary.get(env)
+        lines.append(
+            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {c['verdict']} |"
+            if c
+            else f"| {env} | not run yet | | | |"
+        )
+    lines += [
+        "",
+        "The table beside the paper's, the curves and the plan fixed in advance: [the study](docs/study/README.md).",
+    ]
+    return lines
+
+
+def check_readme(path: Path) -> str:
+    """The landing page's text, refused before anything is computed when it lacks the block's markers."""
+    text = path.read_text() if path.is_file() else ""
+    if README_START not in text or README_END not in text.split(README_START, 1)[1]:
+        raise ConfigError(f"readme={str(path)!r} is invalid: it lacks the lines {README_START!r} and {README_END!r}")
+    return text
+
+
+def write_readme(path: Path, block: list[str]) -> None:
+    head, rest = check_readme(path).split(README_START, 1)
+    path.write_text(head + README_START + "\n" + "\n".join(block) + "\n" + README_END + rest.split(README_END, 1)[1])
+
+
+def video_lines(out: Path, videos: Path) -> list[str]:
+    """Each task's DP-SAC agent playing, where its WebM exists: HTML, which the site plays inline."""
+    found = [(env, videos / f"{env}.webm") for env in TASKS if (videos / f"{env}.webm").exists()]
+    if not found:
+        return []
+    tags = " ".join(
+        f'<video src="{os.path.relpath(v, out)}" title="{env}" width="240" autoplay loop muted playsinline></video>'
+        for env, v in found
+    )
+    return [
+        "Each task's DP-SAC agent (the seed with the median score), the first episode of its last evaluation:",
+        "",
+        tags,
+        "",
+    ]
+
+
+def page(runs: Path, out: Path, reps: int = REPS, videos: Path = VIDEOS) -> tuple[str, list[str]]:
+    """The page, and the landing page's block."""
     primary_summary = report(runs, out, WINDOW, reps)
     secondary_summary = report(runs, out / "at-budget", 0, reps)
     primary, secondary = by_task(primary_summary), by_task(secondary_summary)
@@ -162,6 +223,7 @@ def page(runs: Path, out: Path, reps: int = REPS) -> str:
             if (out / "bias.png").exists()
             else []
         ),
+        *video_lines(out, videos),
         "The numbers and figures of this page, again from the records:",
         "",
         "```bash",
@@ -174,7 +236,7 @@ def page(runs: Path, out: Path, reps: int = REPS) -> str:
         "`docs/study/at-budget/` (the secondary score). The runs themselves: `bash benchmarks/study.sh`.",
         "",
     ]
-    return "\n".join(lines)
+    return "\n".join(lines), readme_block(primary, done, complete)
 
 
 def main() -> None:
@@ -182,9 +244,15 @@ def main() -> None:
     p.add_argument("runs", type=Path, nargs="?", default=Path("docs/study/runs"))
     p.add_argument("--out", type=Path, default=Path("docs/study"))
     p.add_argument("--reps", type=int, default=REPS, help=f"bootstrap resamples (default: {REPS}, the plan's)")
+    p.add_argument("--readme", type=Path, help="also write the verdicts' table into this file, between its markers")
+    p.add_argument("--videos", type=Path, default=VIDEOS, help=f"the agents' WebMs (default: {VIDEOS})")
     ns = p.parse_args()
     try:
-        text = page(ns.runs, ns.out, ns.reps)
+        if ns.readme is not None:
+            check_readme(ns.readme)
+        text, block = page(ns.runs, ns.out, ns.reps, ns.videos)
+        if ns.readme is not None:
+            write_readme(ns.readme, block)
     except ConfigError as e:
         raise SystemExit(f"study_report: {e}") from None
     readme = ns.out / "README.md"

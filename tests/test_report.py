@@ -625,12 +625,26 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
     out.mkdir()
     marker = "<!-- Everything below this line is written by hand; experiments/study_report.py keeps it. -->"
     (out / "README.md").write_text(f"old\n{marker}\n\n## Earlier findings\n\nBy hand.\n")
+    start, end = (
+        "<!-- the study's verdicts: experiments/study_report.py --readme writes from here -->",
+        "<!-- to here -->",
+    )
+    landing = tmp_path / "landing.md"
+    landing.write_text(f"# dpsac\n\n{start}\nan older table\n{end}\n\nThe rest.\n")
+    videos = tmp_path / "img" / "agents"
+    videos.mkdir(parents=True)
+    (videos / "Hopper-v5.webm").write_bytes(b"webm")
     script = Path(__file__).parents[1] / "experiments" / "study_report.py"
+    argv = [sys.executable, str(script), str(root), "--out", str(out), "--reps", "30", "--videos", str(videos)]
     done = subprocess.run(
-        [sys.executable, str(script), str(root), "--out", str(out), "--reps", "30"],
-        capture_output=True, text=True, cwd=Path(__file__).parents[1],
-    )  # fmt: skip
+        [*argv, "--readme", str(landing)], capture_output=True, text=True, cwd=Path(__file__).parents[1]
+    )
     assert done.returncode == 0, done.stderr
+    table = landing.read_text().split(start)[1].split(end)[0]
+    assert table.startswith("\nSo far (12 of 80 runs done), DP-SAC against SAC") and "older" not in table
+    assert "| Hopper-v5 | 110 ± 10 (3) | 510 ± 10 (3) | +400 [" in table and "| Ant-v5 | not run yet | | | |" in table
+    assert landing.read_text().startswith("# dpsac\n\n") and landing.read_text().endswith(f"{end}\n\nThe rest.\n")
+    assert '<video src="../img/agents/Hopper-v5.webm" title="Hopper-v5"' in (out / "README.md").read_text()
     page = (out / "README.md").read_text()
     first = page.split("\n\n")[1]
     assert first.startswith("**The study is still running")
@@ -647,6 +661,12 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
         if c["env"] == "Hopper-v5"
     ]
     assert s["window"] == 0 and s["b_stat"]["mean"] == pytest.approx(110.0)
+    # a landing page without the markers: one line naming it, before anything is computed or written
+    landing.write_text("# dpsac\n")
+    argv[argv.index("--out") + 1] = str(tmp_path / "elsewhere")
+    refused = subprocess.run([*argv, "--readme", str(landing)], capture_output=True, text=True)
+    assert refused.returncode != 0 and refused.stderr.startswith(f"study_report: readme={str(landing)!r} is invalid")
+    assert landing.read_text() == "# dpsac\n" and not (tmp_path / "elsewhere").exists()
 
 
 def test_pages_name_paths_relative_to_the_working_directory_or_the_home_never_a_home_in_full(
