@@ -23,10 +23,11 @@ from pathlib import Path
 from typing import Any
 
 from dpsac.config import ConfigError
+from dpsac.report import shown_path
 from dpsac.report.load import RunData, load_runs
 from dpsac.runs import atomic_write_bytes
 
-AGENT_FILES = ("policy.json", "policy.safetensors", "config.json")
+POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
 LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
 RULE = "the lower median of the seeds' evaluations at the budget (rank 5 of 10; ties go to the lower seed)"
 
@@ -41,7 +42,7 @@ def final_score(run: RunData) -> tuple[int, float, float, list[float]]:
 
 def median_run(runs: list[RunData]) -> RunData:
     """The lower median of ``runs`` by their final evaluation's mean return, ties to the lower seed."""
-    ranked = sorted(runs, key=lambda r: (final_score(r)[1], r.seed))
+    ranked = sorted(runs, key=lambda r: (float(r.returns[-1]), r.seed))
     return ranked[(len(ranked) - 1) // 2]
 
 
@@ -58,13 +59,14 @@ def pick(records: Path) -> dict[tuple[str, str], tuple[RunData, int]]:
 
 def copy_agent(run: RunData, n_seeds: int, records: Path, policies: Path, out: Path) -> dict[str, Any]:
     source = policies / run.path.relative_to(records)
-    missing = [n for n in AGENT_FILES[:2] if not (source / n).exists()]
+    missing = [n for n in POLICY_FILES if not (source / n).exists()]
     if missing:
         raise ConfigError(f"policies={str(policies)!r} is invalid: {str(source)!r} lacks {', '.join(missing)}")
     dest = out / run.env / run.label
     dest.mkdir(parents=True, exist_ok=True)
-    for name in AGENT_FILES:
-        atomic_write_bytes(dest / name, ((source if name != "config.json" else run.path) / name).read_bytes())
+    for name in POLICY_FILES:
+        atomic_write_bytes(dest / name, (source / name).read_bytes())
+    atomic_write_bytes(dest / "config.json", (run.path / "config.json").read_bytes())
     step, mean, std, returns = final_score(run)
     config = json.loads((run.path / "config.json").read_text())
     agent = {
@@ -78,7 +80,7 @@ def copy_agent(run: RunData, n_seeds: int, records: Path, policies: Path, out: P
         "returns": returns,
         "picked_from": n_seeds,
         "rule": RULE,
-        "records": str(run.path),
+        "records": shown_path(str(run.path)),
         "git_commit": config.get("git_commit"),
     }
     atomic_write_bytes(dest / "agent.json", (json.dumps(agent, indent=2) + "\n").encode())
