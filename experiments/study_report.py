@@ -227,7 +227,7 @@ def page(runs: Path, out: Path, reps: int = REPS, videos: Path = VIDEOS) -> tupl
         "The numbers and figures of this page, again from the records:",
         "",
         "```bash",
-        "python experiments/study_report.py docs/study/runs --out docs/study",
+        "python experiments/study_report.py docs/study/runs --out docs/study --readme README.md",
         "```",
         "",
         "which runs `dpsac report docs/study/runs --out docs/study --budgets 100000 --compare dpsac:sac "
