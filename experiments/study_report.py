@@ -24,6 +24,7 @@ from typing import Any
 
 from dpsac.config import ConfigError
 from dpsac.report import ReportOptions, make_report
+from dpsac.runs import atomic_write_bytes
 
 TASKS = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
 SEEDS = 10  # per label and task (the plan)
@@ -171,7 +172,8 @@ def check_readme(path: Path) -> str:
 
 def write_readme(path: Path, block: list[str]) -> None:
     head, rest = check_readme(path).split(README_START, 1)
-    path.write_text(head + README_START + "\n" + "\n".join(block) + "\n" + README_END + rest.split(README_END, 1)[1])
+    text = head + README_START + "\n" + "\n".join(block) + "\n" + README_END + rest.split(README_END, 1)[1]
+    atomic_write_bytes(path, text.encode())  # the landing page and the study's: whole or not at all
 
 
 def video_lines(out: Path, videos: Path) -> list[str]:
@@ -257,7 +259,7 @@ def main() -> None:
         raise SystemExit(f"study_report: {e}") from None
     readme = ns.out / "README.md"
     kept = readme.read_text().split(MARKER, 1)[1] if readme.exists() and MARKER in readme.read_text() else "\n"
-    readme.write_text(text + "\n" + MARKER + kept)
+    atomic_write_bytes(readme, (text + "\n" + MARKER + kept).encode())
     print(f"study_report: {readme}")
 
 
