@@ -1,31 +1,43 @@
 """The project's trained agents: the median seed's final policy of each task and label of a study.
 
     python experiments/agents.py [docs/study/runs] --policies ~/study/runs [--out agents] [--page docs/agents.md]
-        [--videos docs/img/agents]
+        [--videos docs/img/agents] [--retrain DIR [--workers 2]]
 
 For each task and label under RECORDS, the seeds are ranked by their evaluation at the budget (the mean return of
 the final policy's evaluation episodes, eval.csv's last row: the policy that is kept is that one) and the lower
 median is taken (rank 5 of 10; ties go to the lower seed). Its policy.json and policy.safetensors, from the run
 directory under POLICIES (the records in the repository hold no policies), are copied into OUT/<task>/<label>/
 with the run's config.json (so that ``dpsac eval OUT/<task>/<label>`` replays the run's own evaluation episodes)
-and agent.json (the score, the seed, where the run's records are). The page lists them. With --videos, each
-task's DP-SAC agent plays the first episode of its recorded evaluation into VIDEOS/<task>.webm, and into
-VIDEOS/<task>.gif, smaller, for pages that play no video.
+and agent.json (the score, the seed, where the run's records are). The page lists them.
+
+A run's policy lives only on the machine that trained it. With --retrain DIR, a chosen run whose policy is not
+under POLICIES is trained again into DIR from its config.json, stopped and resumed where the study's run was (the
+sweep's events say where: a resume starts the episode in progress afresh, so it is part of the run's history),
+and kept only if every row of its eval.csv and progress.csv equals the record's but for the clocks: the agent is
+then the very policy the study scored. An unfinished retraining starts again from 0, since a stop of its own
+would add a resume the record does not have; a finished one in DIR is checked again and reused.
+
+With --videos, each task's DP-SAC agent plays the first episode of its recorded evaluation into
+VIDEOS/<task>.webm, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
 """
 
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import csv
+import dataclasses
 import json
+import multiprocessing
 import shutil
 from pathlib import Path
 from typing import Any
 
-from dpsac.config import ConfigError
+from dpsac.config import Config, ConfigError
 from dpsac.report import shown_path
 from dpsac.report.load import RunData, load_runs
 from dpsac.runs import atomic_write_bytes
+from dpsac.sweep import SWEEP_DIR
 
 POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
 LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
@@ -57,11 +69,96 @@ def pick(records: Path) -> dict[tuple[str, str], tuple[RunData, int]]:
     return {key: (median_run(runs), len(runs)) for key, runs in sorted(groups.items())}
 
 
-def copy_agent(run: RunData, n_seeds: int, records: Path, policies: Path, out: Path) -> dict[str, Any]:
-    source = policies / run.path.relative_to(records)
-    missing = [n for n in POLICY_FILES if not (source / n).exists()]
-    if missing:
-        raise ConfigError(f"policies={str(policies)!r} is invalid: {str(source)!r} lacks {', '.join(missing)}")
+def stops(records: Path, run_dir: Path, checkpoint_every: int) -> list[int]:
+    """The steps the run's training stopped at and resumed from, in order, from the sweep's events.
+
+    A SIGTERM checkpoints where the run stands (an ``interrupted`` event names the step); a run killed outright
+    resumes from its last periodic checkpoint, at or below the step its status had reached. A fresh start or a
+    restart without a checkpoint begins the history again.
+    """
+    name = str(run_dir.relative_to(records))
+    events = [json.loads(line) for line in (records / SWEEP_DIR / "events.jsonl").read_text().splitlines() if line]
+    points: list[int] = []
+    interrupted: int | None = None
+    for e in sorted((e for e in events if e.get("run") == name), key=lambda e: str(e["time"])):
+        if e["event"] == "interrupted":
+            interrupted = int(e["step"])
+        elif e["event"] == "start":
+            if e.get("mode") == "resume":
+                reached = int(e["reached"])
+                points.append(reached if reached == interrupted else reached - reached % checkpoint_every)
+            else:
+                points = []
+            interrupted = None
+    return points
+
+
+def _rows(path: Path, clocks: tuple[str, ...]) -> dict[str, dict[str, str]]:
+    with open(path, newline="") as f:
+        return {r["step"]: {k: v for k, v in r.items() if k not in clocks} for r in csv.DictReader(f)}
+
+
+def check_same(record: Path, retrained: Path) -> None:
+    """Every row of the record's eval.csv and progress.csv, but for the clocks, is in the retrained run's."""
+    for name, clocks in (("eval.csv", ("wall_time",)), ("progress.csv", ("wall_time", "sps"))):
+        old, new = _rows(record / name, clocks), _rows(retrained / name, clocks)
+        for step, row in old.items():
+            if new.get(step) != row:
+                differ = sorted(k for k in row if new.get(step, {}).get(k) != row[k])
+                raise ConfigError(
+                    f"the run retrained in {str(retrained)!r} is not the one recorded in {str(record)!r}: its "
+                    f"{name} differs at step {step} ({', '.join(differ[:4]) or 'no such row'}); the agent is not kept"
+                )
+
+
+def retrain(run_path: Path, records: Path, policies: Path) -> Path:
+    """Trains the recorded run again under ``policies``, with its stops; returns its directory, checked."""
+    from dpsac import train  # JAX is imported here, in the worker, after the run's thread count is known
+
+    saved = json.loads((run_path / "config.json").read_text())["config"]
+    cfg = Config(**{**saved, "out": str(policies)})
+    directory = policies / run_path.relative_to(records)
+    overwrite = True
+    for step in [*stops(records, run_path, cfg.checkpoint_every), cfg.total_steps]:
+        train(dataclasses.replace(cfg, total_steps=step), resume=not overwrite, overwrite=overwrite, progress=False)
+        overwrite = False
+    check_same(run_path, directory)
+    return directory
+
+
+def has_policy(directory: Path) -> bool:
+    return all((directory / n).exists() for n in POLICY_FILES)
+
+
+def retrain_missing(chosen: list[RunData], records: Path, policies: Path, into: Path, workers: int) -> None:
+    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is under neither root."""
+    missing = []
+    for r in chosen:
+        rel = r.path.relative_to(records)
+        if has_policy(policies / rel):
+            continue
+        if has_policy(into / rel):
+            check_same(r.path, into / rel)  # a retraining finished earlier: kept if it is still the record's
+            continue
+        print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
+        missing.append(r.path)
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
+    with concurrent.futures.ProcessPoolExecutor(max(1, workers), mp_context=context) as pool:
+        futures = [pool.submit(retrain, path, records, into) for path in missing]
+        for future in concurrent.futures.as_completed(futures):
+            print(f"retrained {future.result()}: its eval.csv and progress.csv are the record's", flush=True)
+
+
+def copy_agent(run: RunData, n_seeds: int, records: Path, sources: list[Path], out: Path) -> dict[str, Any]:
+    """Copies the run's policy from the first of ``sources`` that has it, with its config, and writes agent.json."""
+    rel = run.path.relative_to(records)
+    source = next((root / rel for root in sources if has_policy(root / rel)), None)
+    if source is None:
+        lacking = ", ".join(n for n in POLICY_FILES if not (sources[0] / rel / n).exists())
+        raise ConfigError(
+            f"policies={str(sources[0])!r} is invalid: {str(sources[0] / rel)!r} lacks {lacking} "
+            "(--retrain DIR trains it again)"
+        )
     dest = out / run.env / run.label
     dest.mkdir(parents=True, exist_ok=True)
     for name in POLICY_FILES:
@@ -156,10 +253,16 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("agents"))
     parser.add_argument("--page", type=Path, default=Path("docs/agents.md"))
     parser.add_argument("--videos", type=Path, help="write each task's DP-SAC agent's first episode here")
+    parser.add_argument("--retrain", type=Path, metavar="DIR", help="retrain here the chosen runs lacking a policy")
+    parser.add_argument("--workers", type=int, default=2, help="retrainings at a time, one core each (default: 2)")
     args = parser.parse_args()
     try:
         chosen = pick(args.records)
-        agents = [copy_agent(run, n, args.records, args.policies, args.out) for run, n in chosen.values()]
+        if args.retrain is not None:
+            runs = [run for run, _ in chosen.values()]
+            retrain_missing(runs, args.records, args.policies, args.retrain, args.workers)
+        sources = [args.policies] if args.retrain is None else [args.policies, args.retrain]
+        agents = [copy_agent(run, n, args.records, sources, args.out) for run, n in chosen.values()]
     except ConfigError as e:
         raise SystemExit(f"agents: {e}") from e
     for stale in {d for d in args.out.glob("*/*") if d.is_dir()} - {args.out / a["task"] / a["label"] for a in agents}:

@@ -2,19 +2,30 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
+import os
+import shutil
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
+
+import pytest
 
 from helpers import write_run
 
 SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "agents.py"
+_spec = importlib.util.spec_from_file_location("agents_script", SCRIPT)
+assert _spec is not None and _spec.loader is not None
+agents_script = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(agents_script)
 
 
-def agents(records: Path, policies: Path, out: Path, page: Path) -> subprocess.CompletedProcess[str]:
+def agents(records: Path, policies: Path, out: Path, page: Path, *extra: str) -> subprocess.CompletedProcess[str]:
     argv = [sys.executable, str(SCRIPT), str(records), "--policies", str(policies), "--out", str(out), "--page"]
-    return subprocess.run([*argv, str(page)], capture_output=True, text=True, timeout=120)
+    return subprocess.run([*argv, str(page), *extra], capture_output=True, text=True, timeout=300)
 
 
 def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Path) -> None:
@@ -58,5 +69,76 @@ def test_a_run_without_its_policy_is_one_line_naming_it(tmp_path: Path) -> None:
     assert done.returncode != 0 and not (tmp_path / "a.md").exists()
     assert done.stderr.strip().splitlines() == [
         f"agents: policies={str(policies)!r} is invalid: {str(policies / 'Hopper-v5' / 'sac' / 'seed_0')!r} lacks "
-        "policy.json, policy.safetensors"
+        "policy.json, policy.safetensors (--retrain DIR trains it again)"
     ]
+
+
+def test_the_stops_of_a_run_come_from_the_sweeps_events(tmp_path: Path) -> None:
+    run = tmp_path / "Hopper-v5" / "sac" / "seed_0"
+    lines: list[tuple[str, str, dict[str, object]]] = [
+        ("00", "start", {"mode": "fresh"}),
+        ("01", "interrupted", {"step": 25757, "signal": "SIGTERM"}),  # checkpointed where it stood
+        ("02", "start", {"mode": "resume", "reached": 25757}),
+        ("04", "start", {"mode": "resume", "reached": 35000}),  # killed outright: its checkpoint was at 30,000
+        ("03", "start", {"mode": "fresh", "run": "Hopper-v5/dpsac/seed_0"}),  # another run's
+        ("05", "interrupted", {"step": 40000, "signal": "SIGTERM"}),
+        ("06", "start", {"mode": "resume", "reached": 40000}),  # on a checkpoint's step: either way the same
+    ]
+    events = tmp_path / "_sweep" / "events.jsonl"
+    events.parent.mkdir()
+    rows = [{"time": f"2026-12-21T10:{t}:00+0000", "event": e, "run": "Hopper-v5/sac/seed_0", **x} for t, e, x in lines]
+    events.write_text("".join(json.dumps(r) + "\n" for r in sorted(rows, key=lambda r: str(r["event"]))))  # any order
+    assert agents_script.stops(tmp_path, run, 10_000) == [25757, 30000, 40000]
+    # a restart without a checkpoint begins the run's history again
+    later = {"time": "2026-12-21T10:07:00+0000", "event": "start", "run": "Hopper-v5/sac/seed_0", "mode": "restart"}
+    with events.open("a") as f:
+        f.write(json.dumps(later) + "\n")
+    assert agents_script.stops(tmp_path, run, 10_000) == []
+
+
+def _sweep(out: Path) -> list[str]:
+    sets = ["exploration_steps=200", "hidden=32,32", "batch_size=64", "eval_every=300", "eval_episodes=1"]
+    sets += ["checkpoint_every=300", "log_every=100", "device=cpu", "total_steps=1200"]
+    flags = ["--algos", "sac", "--envs", "Hopper-v5", "--seeds", "0", "--out", str(out)]
+    return [sys.executable, "-m", "dpsac.cli", "sweep", *flags, *(a for x in sets for a in ("--set", x))]
+
+
+@pytest.mark.slow  # three real trainings: in CI's slow step
+def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_same_policy(tmp_path: Path) -> None:
+    out, records, policies, retrained = (tmp_path / n for n in ("runs", "records", "policies", "retrained"))
+    run = out / "Hopper-v5" / "sac" / "seed_0"
+    # a sweep stopped by SIGTERM part-way, between two checkpoints, then run again to its end
+    proc = subprocess.Popen(_sweep(out), start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 240
+    while not (run / "progress.csv").exists() or len((run / "progress.csv").read_text().splitlines()) < 6:
+        assert proc.poll() is None and time.monotonic() < deadline, "the sweep ended before it could be stopped"
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGTERM)
+    assert proc.wait(timeout=120) != 0
+    assert proc.stderr is not None
+    proc.stderr.close()
+    again = subprocess.run(_sweep(out), capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0, again.stdout + again.stderr
+    stops = agents_script.stops(out, run, 300)
+    assert len(stops) == 1 and stops[0] > 400, stops
+    # the records a study commits: no policy; the policy lost with the machine
+    kept = records / "Hopper-v5" / "sac" / "seed_0"
+    kept.mkdir(parents=True)
+    for name in ("config.json", "status.json", "eval.csv", "progress.csv"):
+        shutil.copy(run / name, kept / name)
+    (records / "_sweep").mkdir()
+    shutil.copy(out / "_sweep" / "events.jsonl", records / "_sweep" / "events.jsonl")
+    done = agents(records, policies, tmp_path / "agents", tmp_path / "a.md", "--retrain", str(retrained))
+    assert done.returncode == 0, done.stderr
+    said = f"retraining Hopper-v5/sac/seed_0 into {retrained}: its policy is not under {policies}"
+    assert done.stdout.splitlines()[0] == said
+    for name in ("policy.safetensors", "policy.json"):
+        assert (tmp_path / "agents" / "Hopper-v5" / "sac" / name).read_bytes() == (run / name).read_bytes(), name
+    # a record that is not what the retraining gives: the agent is refused, with the step where they part
+    rows = (kept / "eval.csv").read_text().splitlines()
+    step = rows[2].split(",")[0]
+    rows[2] = ",".join([step, "12345.0", *rows[2].split(",")[2:]])
+    (kept / "eval.csv").write_text("\n".join(rows) + "\n")
+    refused = agents(records, policies, tmp_path / "agents2", tmp_path / "b.md", "--retrain", str(retrained))
+    assert refused.returncode != 0 and not (tmp_path / "b.md").exists()
+    assert f"its eval.csv differs at step {step} (return_mean)" in refused.stderr, refused.stderr
