@@ -30,8 +30,9 @@ import dataclasses
 import json
 import multiprocessing
 import shutil
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from dpsac.config import Config, ConfigError
 from dpsac.report import shown_path
@@ -41,7 +42,16 @@ from dpsac.sweep import SWEEP_DIR
 
 POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
 LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
-RULE = "the lower median of the seeds' evaluations at the budget (rank 5 of 10; ties go to the lower seed)"
+RULE = (
+    "the lower median of the seeds by their evaluation at the budget (of 10, the 5th from the lowest; "
+    "ties go to the lower seed)"
+)
+
+
+class Chosen(NamedTuple):
+    run: RunData
+    records: Path  # the records folder it is in: its path there is its path under the policies' folders
+    n_seeds: int  # how many seeds it was picked from
 
 
 def final_score(run: RunData) -> tuple[int, float, float, list[float]]:
@@ -58,15 +68,21 @@ def median_run(runs: list[RunData]) -> RunData:
     return ranked[(len(ranked) - 1) // 2]
 
 
-def pick(records: Path) -> dict[tuple[str, str], tuple[RunData, int]]:
-    """(task, label) -> (the median run, how many seeds it was picked from); finished runs only."""
-    groups: dict[tuple[str, str], list[RunData]] = {}
-    for run in load_runs(records):
-        if run.finished:
-            groups.setdefault((run.env, run.label), []).append(run)
-    if not groups:
-        raise ConfigError(f"records={str(records)!r} is invalid: it holds no finished run")
-    return {key: (median_run(runs), len(runs)) for key, runs in sorted(groups.items())}
+def pick(records: Path, also: Sequence[tuple[Path, str]] = ()) -> list[Chosen]:
+    """The median run of each task and label, finished runs only: every label of ``records``, and of each of
+    ``also``'s folders the one label named (a task and label found in two folders is refused)."""
+    groups: dict[tuple[str, str], tuple[Path, list[RunData]]] = {}
+    for root, only in [(records, None), *also]:
+        found = [r for r in load_runs(root) if r.finished and only in (None, r.label)]
+        if not found:
+            what = "no finished run" if only is None else f"no finished run labelled {only!r}"
+            raise ConfigError(f"records={str(root)!r} is invalid: it holds {what}")
+        for run in found:
+            where, runs = groups.setdefault((run.env, run.label), (root, []))
+            if where != root:
+                raise ConfigError(f"{run.env} {run.label} is in both {str(where)!r} and {str(root)!r}: name one")
+            runs.append(run)
+    return [Chosen(median_run(runs), root, len(runs)) for _, (root, runs) in sorted(groups.items())]
 
 
 def stops(records: Path, run_dir: Path, checkpoint_every: int) -> list[int]:
@@ -99,12 +115,13 @@ def _rows(path: Path, clocks: tuple[str, ...]) -> dict[str, dict[str, str]]:
 
 
 def check_same(record: Path, retrained: Path) -> None:
-    """Every row of the record's eval.csv and progress.csv, but for the clocks, is in the retrained run's."""
+    """Every row of the record's eval.csv and progress.csv, in the record's columns but for the clocks, is in the
+    retrained run's (which may log more columns, and has a row more at each of its stops)."""
     for name, clocks in (("eval.csv", ("wall_time",)), ("progress.csv", ("wall_time", "sps"))):
         old, new = _rows(record / name, clocks), _rows(retrained / name, clocks)
         for step, row in old.items():
-            if new.get(step) != row:
-                differ = sorted(k for k in row if new.get(step, {}).get(k) != row[k])
+            differ = sorted(k for k, v in row.items() if new.get(step, {}).get(k) != v)
+            if differ or step not in new:
                 raise ConfigError(
                     f"the run retrained in {str(retrained)!r} is not the one recorded in {str(record)!r}: its "
                     f"{name} differs at step {step} ({', '.join(differ[:4]) or 'no such row'}); the agent is not kept"
@@ -130,34 +147,36 @@ def has_policy(directory: Path) -> bool:
     return all((directory / n).exists() for n in POLICY_FILES)
 
 
-def retrain_missing(chosen: list[RunData], records: Path, policies: Path, into: Path, workers: int) -> None:
-    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is under neither root."""
+def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, workers: int) -> None:
+    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is under neither folder."""
     missing = []
-    for r in chosen:
-        rel = r.path.relative_to(records)
+    for c in chosen:
+        rel = c.run.path.relative_to(c.records)
         if has_policy(policies / rel):
             continue
         if has_policy(into / rel):
-            check_same(r.path, into / rel)  # a retraining finished earlier: kept if it is still the record's
+            check_same(c.run.path, into / rel)  # a retraining finished earlier: kept if it is still the record's
             continue
         print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
-        missing.append(r.path)
+        missing.append(c)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
     with concurrent.futures.ProcessPoolExecutor(max(1, workers), mp_context=context) as pool:
-        futures = [pool.submit(retrain, path, records, into) for path in missing]
+        futures = [pool.submit(retrain, c.run.path, c.records, into) for c in missing]
         for future in concurrent.futures.as_completed(futures):
             print(f"retrained {future.result()}: its eval.csv and progress.csv are the record's", flush=True)
 
 
-def copy_agent(run: RunData, n_seeds: int, records: Path, sources: list[Path], out: Path) -> dict[str, Any]:
-    """Copies the run's policy from the first of ``sources`` that has it, with its config, and writes agent.json."""
-    rel = run.path.relative_to(records)
-    source = next((root / rel for root in sources if has_policy(root / rel)), None)
-    if source is None:
-        lacking = ", ".join(n for n in POLICY_FILES if not (sources[0] / rel / n).exists())
+def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> dict[str, Any]:
+    """Copies the run's policy, from ``policies`` or else ``retrained``, with its config; writes agent.json."""
+    run = chosen.run
+    rel = run.path.relative_to(chosen.records)
+    source = policies / rel
+    if not has_policy(source) and retrained is not None and has_policy(retrained / rel):
+        source = retrained / rel
+    if not has_policy(source):
+        lacking = ", ".join(n for n in POLICY_FILES if not (source / n).exists())
         raise ConfigError(
-            f"policies={str(sources[0])!r} is invalid: {str(sources[0] / rel)!r} lacks {lacking} "
-            "(--retrain DIR trains it again)"
+            f"policies={str(policies)!r} is invalid: {str(source)!r} lacks {lacking} (--retrain DIR trains it again)"
         )
     dest = out / run.env / run.label
     dest.mkdir(parents=True, exist_ok=True)
@@ -175,9 +194,10 @@ def copy_agent(run: RunData, n_seeds: int, records: Path, sources: list[Path], o
         "return_mean": mean,
         "return_std": std,
         "returns": returns,
-        "picked_from": n_seeds,
+        "picked_from": chosen.n_seeds,
         "rule": RULE,
         "records": shown_path(str(run.path)),
+        "retrained": source != policies / rel,  # trained again: the record's rows, row for row
         "git_commit": config.get("git_commit"),
     }
     atomic_write_bytes(dest / "agent.json", (json.dumps(agent, indent=2) + "\n").encode())
@@ -204,19 +224,31 @@ def videos(agents: list[dict[str, Any]], out: Path, where: Path) -> None:
 def page(agents: list[dict[str, Any]], out: Path) -> str:
     rows = "\n".join(
         f"| {a['task']} | {LABELS.get(a['label'], a['label'])} | {a['return_mean']:.0f} ± {a['return_std']:.0f} "
-        f"| {a['seed']} of {a['picked_from']} | {a['steps']:,} | `{out}/{a['task']}/{a['label']}` |"
+        f"| {a['seed']} of {a['picked_from']} | {a['steps']:,} | `{out}/{a['task']}/{a['label']}` | `{a['records']}` |"
         for a in agents
+    )
+    retrained = [a for a in agents if a.get("retrained")]
+    again = (
+        f"{len(retrained)} of the {len(agents)} runs' policies were no longer on disk (a run's policy stays on the "
+        "machine that trained it); each was trained again from its records' configuration, stopped and resumed "
+        "where the run was, and kept because every row of its `eval.csv` and `progress.csv` equals the record's "
+        "but for the clocks: it is the very policy the run ended with."
+        if retrained
+        else "Each is the policy its run ended with."
     )
     return f"""# Trained agents
 
 Trained policies to try without training first: for each of the four tasks, SAC and DP-SAC after 100,000 steps
-of [the study of DP-SAC against SAC](study/README.md), each the seed whose score is the median of its 10 seeds.
-Each folder holds the policy and the run's own configuration; the score is the run's last evaluation (the mean
-return ± S.D. of its evaluation episodes), which `dpsac eval` replays.
+of [the study of DP-SAC against SAC](study/README.md), and TD3 where the project has runs of it; each is the
+seed whose score is the median of its seeds. Each folder holds the policy and the run's own configuration; the
+score is the run's last evaluation (the mean return ± S.D. of its evaluation episodes), which `dpsac eval`
+replays.
 
-| task | algorithm | return | seed | steps | folder |
-|---|---|---|---|---|---|
+| task | algorithm | return | seed | steps | folder | the run's records |
+|---|---|---|---|---|---|---|
 {rows}
+
+{again}
 
 Run one, or record a video of it (needs `dpsac[video]` and, on a machine without a GPU, `libosmesa6`):
 
@@ -246,9 +278,24 @@ evaluation.
 """
 
 
+def also_records(text: str) -> tuple[Path, str]:
+    folder, _, label = text.rpartition(":")
+    if not folder or not label:
+        raise argparse.ArgumentTypeError(f"{text!r} is not FOLDER:LABEL, e.g. docs/parity/runs:td3")
+    return Path(folder), label
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("records", type=Path, nargs="?", default=Path("docs/study/runs"))
+    parser.add_argument(
+        "--also",
+        type=also_records,
+        action="append",
+        default=[],
+        metavar="FOLDER:LABEL",
+        help="also the LABEL runs of another records folder, e.g. docs/parity/runs:td3 (may be repeated)",
+    )
     parser.add_argument("--policies", type=Path, required=True, help="the run directories with their policies")
     parser.add_argument("--out", type=Path, default=Path("agents"))
     parser.add_argument("--page", type=Path, default=Path("docs/agents.md"))
@@ -257,12 +304,10 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="retrainings at a time, one core each (default: 2)")
     args = parser.parse_args()
     try:
-        chosen = pick(args.records)
+        chosen = pick(args.records, args.also)
         if args.retrain is not None:
-            runs = [run for run, _ in chosen.values()]
-            retrain_missing(runs, args.records, args.policies, args.retrain, args.workers)
-        sources = [args.policies] if args.retrain is None else [args.policies, args.retrain]
-        agents = [copy_agent(run, n, args.records, sources, args.out) for run, n in chosen.values()]
+            retrain_missing(chosen, args.policies, args.retrain, args.workers)
+        agents = [copy_agent(c, args.policies, args.retrain, args.out) for c in chosen]
     except ConfigError as e:
         raise SystemExit(f"agents: {e}") from e
     for stale in {d for d in args.out.glob("*/*") if d.is_dir()} - {args.out / a["task"] / a["label"] for a in agents}:

@@ -59,7 +59,30 @@ def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Pat
     assert agent["picked_from"] == 10 and agent["records"] == str(records / "Hopper-v5" / "sac" / "seed_0")
     assert not (out / "Hopper-v5" / "td3").exists()  # the stale agent is gone
     text = page.read_text()
-    assert f"| Hopper-v5 | SAC | 4 ± 0 | 0 of 10 | 100,000 | `{out}/Hopper-v5/sac` |" in text
+    shown = records / "Hopper-v5" / "sac" / "seed_0"
+    assert f"| Hopper-v5 | SAC | 4 ± 0 | 0 of 10 | 100,000 | `{out}/Hopper-v5/sac` | `{shown}` |" in text
+    assert "Each is the policy its run ended with." in text and agent["retrained"] is False
+
+
+def test_another_folder_gives_the_label_it_is_named_with_and_a_label_in_two_folders_is_refused(tmp_path: Path) -> None:
+    study, parity, policies = tmp_path / "study", tmp_path / "parity", tmp_path / "policies"
+    runs = [(study, "sac", 0, 1.0), (parity, "td3", 5, 3.0), (parity, "td3", 6, 2.0), (parity, "sac", 7, 9.0)]
+    for root, label, seed, score in runs:
+        d = write_run(root, "Hopper-v5", label, seed, [(100_000, score)], total=100_000)
+        (policies / d.relative_to(root)).mkdir(parents=True)
+        for name in ("policy.json", "policy.safetensors"):
+            (policies / d.relative_to(root) / name).write_text(f"{label} {seed}")
+    out = tmp_path / "agents"
+    done = agents(study, policies, out, tmp_path / "a.md", "--also", f"{parity}:td3")
+    assert done.returncode == 0, done.stderr
+    # parity's SAC seed is not taken beside the study's: only the label named comes from there
+    assert done.stdout.splitlines() == ["Hopper-v5 sac: seed 0 of 1, 1.0", "Hopper-v5 td3: seed 6 of 2, 2.0"]
+    assert (out / "Hopper-v5" / "td3" / "policy.json").read_text() == "td3 6"
+    refused = agents(study, policies, out, tmp_path / "b.md", "--also", f"{parity}:sac")
+    assert refused.returncode != 0 and not (tmp_path / "b.md").exists()
+    assert refused.stderr.strip() == f"agents: Hopper-v5 sac is in both {str(study)!r} and {str(parity)!r}: name one"
+    bad = agents(study, policies, out, tmp_path / "b.md", "--also", "td3")
+    assert bad.returncode == 2 and "'td3' is not FOLDER:LABEL" in bad.stderr
 
 
 def test_a_run_without_its_policy_is_one_line_naming_it(tmp_path: Path) -> None:
@@ -134,6 +157,8 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     assert done.stdout.splitlines()[0] == said
     for name in ("policy.safetensors", "policy.json"):
         assert (tmp_path / "agents" / "Hopper-v5" / "sac" / name).read_bytes() == (run / name).read_bytes(), name
+    assert json.loads((tmp_path / "agents" / "Hopper-v5" / "sac" / "agent.json").read_text())["retrained"] is True
+    assert "1 of the 1 runs' policies were no longer on disk" in (tmp_path / "a.md").read_text()
     # a record that is not what the retraining gives: the agent is refused, with the step where they part
     rows = (kept / "eval.csv").read_text().splitlines()
     step = rows[2].split(",")[0]
