@@ -147,12 +147,23 @@ def has_policy(directory: Path) -> bool:
     return all((directory / n).exists() for n in POLICY_FILES)
 
 
-def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, workers: int) -> None:
-    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is under neither folder."""
+def made_before(chosen: Chosen, out: Path) -> bool:
+    """OUT already holds this run's agent: the same records, the same config.json, and its policy files."""
+    dest = out / chosen.run.env / chosen.run.label
+    try:
+        agent = json.loads((dest / "agent.json").read_text())
+        same_config = (dest / "config.json").read_bytes() == (chosen.run.path / "config.json").read_bytes()
+    except (OSError, ValueError):
+        return False
+    return agent.get("records") == shown_path(str(chosen.run.path)) and same_config and has_policy(dest)
+
+
+def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path, workers: int) -> None:
+    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is in none of the folders."""
     missing = []
     for c in chosen:
         rel = c.run.path.relative_to(c.records)
-        if has_policy(policies / rel):
+        if has_policy(policies / rel) or made_before(c, out):
             continue
         if has_policy(into / rel):
             check_same(c.run.path, into / rel)  # a retraining finished earlier: kept if it is still the record's
@@ -167,20 +178,24 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, workers: i
 
 
 def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> dict[str, Any]:
-    """Copies the run's policy, from ``policies`` or else ``retrained``, with its config; writes agent.json."""
+    """Copies the run's policy, from ``policies`` or else ``retrained``, with its config, and writes agent.json;
+    an agent made before from the same run (committed, its machine gone) is kept as it is."""
     run = chosen.run
     rel = run.path.relative_to(chosen.records)
+    dest = out / run.env / run.label
     source = policies / rel
     if not has_policy(source) and retrained is not None and has_policy(retrained / rel):
         source = retrained / rel
+    was_retrained = source != policies / rel
+    if not has_policy(source) and made_before(chosen, out):
+        source, was_retrained = dest, bool(json.loads((dest / "agent.json").read_text()).get("retrained"))
     if not has_policy(source):
         lacking = ", ".join(n for n in POLICY_FILES if not (source / n).exists())
         raise ConfigError(
             f"policies={str(policies)!r} is invalid: {str(source)!r} lacks {lacking} (--retrain DIR trains it again)"
         )
-    dest = out / run.env / run.label
     dest.mkdir(parents=True, exist_ok=True)
-    for name in POLICY_FILES:
+    for name in POLICY_FILES if source != dest else ():
         atomic_write_bytes(dest / name, (source / name).read_bytes())
     atomic_write_bytes(dest / "config.json", (run.path / "config.json").read_bytes())
     step, mean, std, returns = final_score(run)
@@ -197,7 +212,7 @@ def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path
         "picked_from": chosen.n_seeds,
         "rule": RULE,
         "records": shown_path(str(run.path)),
-        "retrained": source != policies / rel,  # trained again: the record's rows, row for row
+        "retrained": was_retrained,  # trained again, and its rows are the record's
         "git_commit": config.get("git_commit"),
     }
     atomic_write_bytes(dest / "agent.json", (json.dumps(agent, indent=2) + "\n").encode())
@@ -306,7 +321,7 @@ def main() -> None:
     try:
         chosen = pick(args.records, args.also)
         if args.retrain is not None:
-            retrain_missing(chosen, args.policies, args.retrain, args.workers)
+            retrain_missing(chosen, args.policies, args.retrain, args.out, args.workers)
         agents = [copy_agent(c, args.policies, args.retrain, args.out) for c in chosen]
     except ConfigError as e:
         raise SystemExit(f"agents: {e}") from e

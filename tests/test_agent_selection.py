@@ -78,6 +78,15 @@ def test_another_folder_gives_the_label_it_is_named_with_and_a_label_in_two_fold
     # parity's SAC seed is not taken beside the study's: only the label named comes from there
     assert done.stdout.splitlines() == ["Hopper-v5 sac: seed 0 of 1, 1.0", "Hopper-v5 td3: seed 6 of 2, 2.0"]
     assert (out / "Hopper-v5" / "td3" / "policy.json").read_text() == "td3 6"
+    # its policy gone from the policies' folder (its machine gone), the agent made before from it is kept as it is
+    shutil.rmtree(policies / "Hopper-v5" / "td3")
+    again = agents(study, policies, out, tmp_path / "a.md", "--also", f"{parity}:td3")
+    assert again.returncode == 0, again.stderr
+    assert (out / "Hopper-v5" / "td3" / "policy.json").read_text() == "td3 6"
+    # but not once it no longer matches its run's record
+    (out / "Hopper-v5" / "td3" / "config.json").write_text("{}")
+    gone = agents(study, policies, out, tmp_path / "a.md", "--also", f"{parity}:td3")
+    assert gone.returncode != 0 and "seed_6' lacks policy.json, policy.safetensors" in gone.stderr, gone.stderr
     refused = agents(study, policies, out, tmp_path / "b.md", "--also", f"{parity}:sac")
     assert refused.returncode != 0 and not (tmp_path / "b.md").exists()
     assert refused.stderr.strip() == f"agents: Hopper-v5 sac is in both {str(study)!r} and {str(parity)!r}: name one"
