@@ -1,14 +1,15 @@
 """The project's trained agents: the median seed's final policy of each task and label of a study.
 
-    python experiments/agents.py [docs/study/runs] --policies ~/study/runs [--out agents] [--page docs/agents.md]
-        [--videos docs/img/agents] [--retrain DIR [--workers 2]]
+    python experiments/agents.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out agents]
+        [--page docs/agents.md] [--videos docs/img/agents] [--retrain DIR [--workers 2]]
 
-For each task and label under RECORDS, the seeds are ranked by their evaluation at the budget (the mean return of
-the final policy's evaluation episodes, eval.csv's last row: the policy that is kept is that one) and the lower
-median is taken (rank 5 of 10; ties go to the lower seed). Its policy.json and policy.safetensors, from the run
-directory under POLICIES (the records in the repository hold no policies), are copied into OUT/<task>/<label>/
-with the run's config.json (so that ``dpsac eval OUT/<task>/<label>`` replays the run's own evaluation episodes)
-and agent.json (the score, the seed, where the run's records are). The page lists them.
+For each task and label of the records folders (each with all its labels, or FOLDER:LABEL for that one), the
+seeds are ranked by their evaluation at the budget (the mean return of the final policy's evaluation episodes,
+eval.csv's last row: the policy that is kept is that one) and the lower median is taken (rank 5 of 10; ties go
+to the lower seed). Its policy.json and policy.safetensors, from the run directory under POLICIES (the records
+in the repository hold no policies), are copied into OUT/<task>/<label>/ with the run's config.json (so that
+``dpsac eval OUT/<task>/<label>`` replays the run's own evaluation episodes) and agent.json (the score, the seed,
+where the run's records are). The page lists them. An agent already in OUT from the same run is kept.
 
 A run's policy lives only on the machine that trained it. With --retrain DIR, a chosen run whose policy is not
 under POLICIES is trained again into DIR from its config.json, stopped and resumed where the study's run was (the
@@ -68,11 +69,11 @@ def median_run(runs: list[RunData]) -> RunData:
     return ranked[(len(ranked) - 1) // 2]
 
 
-def pick(records: Path, also: Sequence[tuple[Path, str]] = ()) -> list[Chosen]:
-    """The median run of each task and label, finished runs only: every label of ``records``, and of each of
-    ``also``'s folders the one label named (a task and label found in two folders is refused)."""
+def pick(folders: Sequence[tuple[Path, str | None]]) -> list[Chosen]:
+    """The median run of each task and label, finished runs only, of each records folder every label or the one
+    named (a task and label found in two folders is refused)."""
     groups: dict[tuple[str, str], tuple[Path, list[RunData]]] = {}
-    for root, only in [(records, None), *also]:
+    for root, only in folders:
         found = [r for r in load_runs(root) if r.finished and only in (None, r.label)]
         if not found:
             what = "no finished run" if only is None else f"no finished run labelled {only!r}"
@@ -293,23 +294,25 @@ evaluation.
 """
 
 
-def also_records(text: str) -> tuple[Path, str]:
-    folder, _, label = text.rpartition(":")
+def records_folder(text: str) -> tuple[Path, str | None]:
+    """FOLDER, or FOLDER:LABEL for that label's runs alone."""
+    folder, colon, label = text.rpartition(":")
+    if not colon:
+        return Path(text), None
     if not folder or not label:
-        raise argparse.ArgumentTypeError(f"{text!r} is not FOLDER:LABEL, e.g. docs/parity/runs:td3")
+        raise argparse.ArgumentTypeError(f"{text!r} is neither FOLDER nor FOLDER:LABEL, e.g. docs/parity/runs:td3")
     return Path(folder), label
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("records", type=Path, nargs="?", default=Path("docs/study/runs"))
     parser.add_argument(
-        "--also",
-        type=also_records,
-        action="append",
-        default=[],
-        metavar="FOLDER:LABEL",
-        help="also the LABEL runs of another records folder, e.g. docs/parity/runs:td3 (may be repeated)",
+        "records",
+        type=records_folder,
+        nargs="*",
+        default=[(Path("docs/study/runs"), None)],
+        metavar="FOLDER[:LABEL]",
+        help="records folders, each with all its labels or one (e.g. docs/parity/runs:td3); default docs/study/runs",
     )
     parser.add_argument("--policies", type=Path, required=True, help="the run directories with their policies")
     parser.add_argument("--out", type=Path, default=Path("agents"))
@@ -319,7 +322,7 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2, help="retrainings at a time, one core each (default: 2)")
     args = parser.parse_args()
     try:
-        chosen = pick(args.records, args.also)
+        chosen = pick(args.records)
         if args.retrain is not None:
             retrain_missing(chosen, args.policies, args.retrain, args.out, args.workers)
         agents = [copy_agent(c, args.policies, args.retrain, args.out) for c in chosen]

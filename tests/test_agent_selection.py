@@ -23,9 +23,9 @@ agents_script = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(agents_script)
 
 
-def agents(records: Path, policies: Path, out: Path, page: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    argv = [sys.executable, str(SCRIPT), str(records), "--policies", str(policies), "--out", str(out), "--page"]
-    return subprocess.run([*argv, str(page), *extra], capture_output=True, text=True, timeout=300)
+def agents(records: Path | str, policies: Path, out: Path, page: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    argv = [sys.executable, str(SCRIPT), str(records), *extra, "--policies", str(policies), "--out", str(out)]
+    return subprocess.run([*argv, "--page", str(page)], capture_output=True, text=True, timeout=300)
 
 
 def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Path) -> None:
@@ -64,7 +64,9 @@ def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Pat
     assert "Each is the policy its run ended with." in text and agent["retrained"] is False
 
 
-def test_another_folder_gives_the_label_it_is_named_with_and_a_label_in_two_folders_is_refused(tmp_path: Path) -> None:
+def test_a_folder_with_a_label_gives_that_label_alone_and_a_label_in_two_folders_is_refused(
+    tmp_path: Path,
+) -> None:
     study, parity, policies = tmp_path / "study", tmp_path / "parity", tmp_path / "policies"
     runs = [(study, "sac", 0, 1.0), (parity, "td3", 5, 3.0), (parity, "td3", 6, 2.0), (parity, "sac", 7, 9.0)]
     for root, label, seed, score in runs:
@@ -73,25 +75,25 @@ def test_another_folder_gives_the_label_it_is_named_with_and_a_label_in_two_fold
         for name in ("policy.json", "policy.safetensors"):
             (policies / d.relative_to(root) / name).write_text(f"{label} {seed}")
     out = tmp_path / "agents"
-    done = agents(study, policies, out, tmp_path / "a.md", "--also", f"{parity}:td3")
+    done = agents(study, policies, out, tmp_path / "a.md", f"{parity}:td3")
     assert done.returncode == 0, done.stderr
     # parity's SAC seed is not taken beside the study's: only the label named comes from there
     assert done.stdout.splitlines() == ["Hopper-v5 sac: seed 0 of 1, 1.0", "Hopper-v5 td3: seed 6 of 2, 2.0"]
     assert (out / "Hopper-v5" / "td3" / "policy.json").read_text() == "td3 6"
     # its policy gone from the policies' folder (its machine gone), the agent made before from it is kept as it is
     shutil.rmtree(policies / "Hopper-v5" / "td3")
-    again = agents(study, policies, out, tmp_path / "a.md", "--also", f"{parity}:td3")
+    again = agents(study, policies, out, tmp_path / "a.md", f"{parity}:td3")
     assert again.returncode == 0, again.stderr
     assert (out / "Hopper-v5" / "td3" / "policy.json").read_text() == "td3 6"
     # but not once it no longer matches its run's record
     (out / "Hopper-v5" / "td3" / "config.json").write_text("{}")
-    gone = agents(study, policies, out, tmp_path / "a.md", "--also", f"{parity}:td3")
+    gone = agents(study, policies, out, tmp_path / "a.md", f"{parity}:td3")
     assert gone.returncode != 0 and "seed_6' lacks policy.json, policy.safetensors" in gone.stderr, gone.stderr
-    refused = agents(study, policies, out, tmp_path / "b.md", "--also", f"{parity}:sac")
+    refused = agents(study, policies, out, tmp_path / "b.md", f"{parity}:sac")
     assert refused.returncode != 0 and not (tmp_path / "b.md").exists()
     assert refused.stderr.strip() == f"agents: Hopper-v5 sac is in both {str(study)!r} and {str(parity)!r}: name one"
-    bad = agents(study, policies, out, tmp_path / "b.md", "--also", "td3")
-    assert bad.returncode == 2 and "'td3' is not FOLDER:LABEL" in bad.stderr
+    bad = agents(study, policies, out, tmp_path / "b.md", f"{parity}:")
+    assert bad.returncode == 2 and f"'{parity}:' is neither FOLDER nor FOLDER:LABEL" in bad.stderr
 
 
 def test_a_run_without_its_policy_is_one_line_naming_it(tmp_path: Path) -> None:
