@@ -5,7 +5,9 @@
 # It trains from a clone of the planned commit with its own virtual environment, both outside the work tree
 # (STUDY_ROOT, default ~/study: code/, runs/, cache/), one run per core, and copies every finished run's records
 # into docs/study/runs/, committing each there (only those paths), so that a new machine loses at most the
-# runs in progress. The final policies stay beside the runs under STUDY_ROOT/runs/.
+# runs in progress; on a new machine those records are put back under STUDY_ROOT/runs/, so the sweep skips them.
+# The final policies stay beside the runs under STUDY_ROOT/runs/, on the machine that trained them
+# (experiments/agents.py --retrain trains a lost one again, checked against its records).
 set -euo pipefail
 REPO="$(cd "$(dirname "$0")/.." && pwd)"
 ROOT=${STUDY_ROOT:-$HOME/study}
@@ -20,6 +22,15 @@ fi
 [ "$(git -C "$ROOT/code" rev-parse HEAD)" = "$COMMIT" ] || die "$ROOT/code is not at the planned commit $COMMIT"
 [ -x "$ROOT/code/.venv/bin/dpsac" ] || bash "$ROOT/code/scripts/setup.sh"
 export DPSAC_CACHE_DIR="$ROOT/cache" JAX_PLATFORMS=cpu
+# on a new machine the committed records of the finished runs are all that is left of them: put them back where
+# the sweep looks, so that it skips those runs (their status says done) instead of training them again
+for record in "$RECORDS"/*/*/seed_*; do
+  [ -f "$record/status.json" ] || continue
+  run="$ROOT/runs/${record#"$RECORDS"/}"
+  [ -e "$run/status.json" ] && continue
+  mkdir -p "$run" && cp -p "$record"/* "$run"/
+  echo "study: $run put back from its committed records"
+done
 keep() {
   "$ROOT/code/.venv/bin/python" "$ROOT/code/benchmarks/keep_runs.py" "$ROOT/runs" "$RECORDS" >/dev/null
   if [ -n "$(git -C "$REPO" status --porcelain -- docs/study/runs)" ]; then
