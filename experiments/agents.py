@@ -44,8 +44,8 @@ from dpsac.sweep import SWEEP_DIR
 POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
 LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
 RULE = (
-    "the lower median of the seeds by their evaluation at the budget (of 10, the 5th from the lowest; "
-    "ties go to the lower seed)"
+    "the lower median of the seeds by their evaluation at the budget (of n seeds, the (n + 1) // 2-th from the "
+    "lowest: the 5th of 10; ties go to the lower seed)"
 )
 
 
@@ -240,7 +240,7 @@ def videos(agents: list[dict[str, Any]], out: Path, where: Path) -> None:
 def page(agents: list[dict[str, Any]], out: Path) -> str:
     rows = "\n".join(
         f"| {a['task']} | {LABELS.get(a['label'], a['label'])} | {a['return_mean']:.0f} ± {a['return_std']:.0f} "
-        f"| {a['seed']} of {a['picked_from']} | {a['steps']:,} | `{out}/{a['task']}/{a['label']}` | `{a['records']}` |"
+        f"| {a['seed']} | {a['picked_from']} | {a['steps']:,} | `{out}/{a['task']}/{a['label']}` | `{a['records']}` |"
         for a in agents
     )
     retrained = [a for a in agents if a.get("retrained")]
@@ -260,8 +260,8 @@ seed whose score is the median of its seeds. Each folder holds the policy and th
 score is the run's last evaluation (the mean return ± S.D. of its evaluation episodes), which `dpsac eval`
 replays.
 
-| task | algorithm | return | seed | steps | folder | the run's records |
-|---|---|---|---|---|---|---|
+| task | algorithm | return | seed | of seeds | steps | folder | the run's records |
+|---|---|---|---|---|---|---|---|
 {rows}
 
 {again}
@@ -332,7 +332,7 @@ def main() -> None:
         shutil.rmtree(stale)
     atomic_write_bytes(args.page, page(agents, args.out).encode())
     for a in agents:
-        print(f"{a['task']} {a['label']}: seed {a['seed']} of {a['picked_from']}, {a['return_mean']:.1f}")
+        print(f"{a['task']} {a['label']}: seed {a['seed']}, the median of {a['picked_from']}, {a['return_mean']:.1f}")
     if args.videos is not None:
         videos(agents, args.out, args.videos)
 

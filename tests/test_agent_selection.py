@@ -48,7 +48,10 @@ def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Pat
     (out / "Hopper-v5" / "td3" / "agent.json").write_text("{}")
     done = agents(records, policies, out, page)
     assert done.returncode == 0, done.stderr
-    assert done.stdout.splitlines() == ["Hopper-v5 dpsac: seed 2 of 3, 7.0", "Hopper-v5 sac: seed 0 of 10, 4.0"]
+    assert done.stdout.splitlines() == [
+        "Hopper-v5 dpsac: seed 2, the median of 3, 7.0",
+        "Hopper-v5 sac: seed 0, the median of 10, 4.0",
+    ]
     sac = out / "Hopper-v5" / "sac"
     assert sorted(p.name for p in sac.iterdir()) == ["agent.json", "config.json", "policy.json", "policy.safetensors"]
     assert json.loads((sac / "policy.json").read_text()) == {"seed": 0}
@@ -60,7 +63,7 @@ def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Pat
     assert not (out / "Hopper-v5" / "td3").exists()  # the stale agent is gone
     text = page.read_text()
     shown = records / "Hopper-v5" / "sac" / "seed_0"
-    assert f"| Hopper-v5 | SAC | 4 ± 0 | 0 of 10 | 100,000 | `{out}/Hopper-v5/sac` | `{shown}` |" in text
+    assert f"| Hopper-v5 | SAC | 4 ± 0 | 0 | 10 | 100,000 | `{out}/Hopper-v5/sac` | `{shown}` |" in text
     assert "Each is the policy its run ended with." in text and agent["retrained"] is False
 
 
@@ -78,7 +81,10 @@ def test_a_folder_with_a_label_gives_that_label_alone_and_a_label_in_two_folders
     done = agents(study, policies, out, tmp_path / "a.md", f"{parity}:td3")
     assert done.returncode == 0, done.stderr
     # parity's SAC seed is not taken beside the study's: only the label named comes from there
-    assert done.stdout.splitlines() == ["Hopper-v5 sac: seed 0 of 1, 1.0", "Hopper-v5 td3: seed 6 of 2, 2.0"]
+    assert done.stdout.splitlines() == [
+        "Hopper-v5 sac: seed 0, the median of 1, 1.0",
+        "Hopper-v5 td3: seed 6, the median of 2, 2.0",
+    ]
     assert (out / "Hopper-v5" / "td3" / "policy.json").read_text() == "td3 6"
     # its policy gone from the policies' folder (its machine gone), the agent made before from it is kept as it is
     shutil.rmtree(policies / "Hopper-v5" / "td3")
