@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# The study's results, once its 80 runs are done (docs/study/plan.md), in the order they depend on each other:
+#   bash benchmarks/study_finish.sh
+# 1. the trained agents: each task's and label's median seed (the plan's addendum), and TD3's from the parity
+#    runs, into agents/ with docs/agents.md and each task's video of its DP-SAC agent; a policy lost with the
+#    machine that trained it is trained again under STUDY_ROOT/retrain and kept only if it matches its records;
+# 2. the study's page, docs/study/README.md, with those videos, and the verdicts' block of README.md.
+# What stays to be written by hand: the page's part after its marker line (the earlier findings held against
+# this study's), and the README's animation.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=${STUDY_ROOT:-$HOME/study}
+PY=.venv/bin/python
+[ -x "$PY" ] || bash scripts/setup.sh
+done_runs=$(grep -l '"state": "done"' docs/study/runs/*/*/seed_*/status.json 2>/dev/null | wc -l)
+[ "$done_runs" -eq 80 ] || { echo "study_finish: $done_runs of 80 runs are done; bash benchmarks/study.sh goes on" >&2; exit 1; }
+export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
+"$PY" experiments/agents.py docs/study/runs docs/parity/runs:td3 --policies "$ROOT/runs" --retrain "$ROOT/retrain" \
+  --out agents --page docs/agents.md --videos docs/img/agents
+"$PY" experiments/study_report.py docs/study/runs --out docs/study --readme README.md
