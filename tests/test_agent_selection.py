@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import importlib.util
+import io
 import json
 import os
 import shutil
@@ -23,9 +25,33 @@ agents_script = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(agents_script)
 
 
+def _argv(records: Path | str, policies: Path, out: Path, page: Path, *extra: str) -> list[str]:
+    return [str(records), *extra, "--policies", str(policies), "--out", str(out), "--page", str(page)]
+
+
 def agents(records: Path | str, policies: Path, out: Path, page: Path, *extra: str) -> subprocess.CompletedProcess[str]:
-    argv = [sys.executable, str(SCRIPT), str(records), *extra, "--policies", str(policies), "--out", str(out)]
-    return subprocess.run([*argv, "--page", str(page)], capture_output=True, text=True, timeout=300)
+    """The script's main() in this process, as its command line would run it (a subprocess costs a second)."""
+    argv = _argv(records, policies, out, page, *extra)
+    stdout, stderr, code = io.StringIO(), io.StringIO(), 0
+    with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
+        saved, sys.argv = sys.argv, [str(SCRIPT), *argv]
+        try:
+            agents_script.main()
+        except SystemExit as e:
+            if isinstance(e.code, str):  # what the interpreter prints to stderr, with status 1
+                print(e.code, file=sys.stderr)
+                code = 1
+            else:
+                code = int(e.code or 0)
+        finally:
+            sys.argv = saved
+    return subprocess.CompletedProcess(argv, code, stdout.getvalue(), stderr.getvalue())
+
+
+def agents_cli(records: Path, policies: Path, out: Path, page: Path, *extra: str) -> subprocess.CompletedProcess[str]:
+    """The script as a command (its retraining workers import it as the main module: it must be one)."""
+    argv = [sys.executable, str(SCRIPT), *_argv(records, policies, out, page, *extra)]
+    return subprocess.run(argv, capture_output=True, text=True, timeout=300)
 
 
 def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Path) -> None:
@@ -168,7 +194,7 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
         shutil.copy(run / name, kept / name)
     (records / "_sweep").mkdir()
     shutil.copy(out / "_sweep" / "events.jsonl", records / "_sweep" / "events.jsonl")
-    done = agents(records, policies, tmp_path / "agents", tmp_path / "a.md", "--retrain", str(retrained))
+    done = agents_cli(records, policies, tmp_path / "agents", tmp_path / "a.md", "--retrain", str(retrained))
     assert done.returncode == 0, done.stderr
     said = f"retraining Hopper-v5/sac/seed_0 into {retrained}: its policy is not under {policies}"
     assert done.stdout.splitlines()[0] == said
@@ -181,6 +207,6 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     step = rows[2].split(",")[0]
     rows[2] = ",".join([step, "12345.0", *rows[2].split(",")[2:]])
     (kept / "eval.csv").write_text("\n".join(rows) + "\n")
-    refused = agents(records, policies, tmp_path / "agents2", tmp_path / "b.md", "--retrain", str(retrained))
+    refused = agents_cli(records, policies, tmp_path / "agents2", tmp_path / "b.md", "--retrain", str(retrained))
     assert refused.returncode != 0 and not (tmp_path / "b.md").exists()
     assert f"its eval.csv differs at step {step} (return_mean)" in refused.stderr, refused.stderr
