@@ -94,7 +94,10 @@ def stops(records: Path, run_dir: Path, checkpoint_every: int) -> list[int]:
     restart without a checkpoint begins the history again.
     """
     name = str(run_dir.relative_to(records))
-    events = [json.loads(line) for line in (records / SWEEP_DIR / "events.jsonl").read_text().splitlines() if line]
+    path = records / SWEEP_DIR / "events.jsonl"
+    if not path.exists():  # a run not trained by a sweep: taken as never stopped, which check_same then tests
+        return []
+    events = [json.loads(line) for line in path.read_text().splitlines() if line]
     points: list[int] = []
     interrupted: int | None = None
     for e in sorted((e for e in events if e.get("run") == name), key=lambda e: str(e["time"])):
@@ -119,6 +122,8 @@ def check_same(record: Path, retrained: Path) -> None:
     """Every row of the record's eval.csv and progress.csv, in the record's columns but for the clocks, is in the
     retrained run's (which may log more columns, and has a row more at each of its stops)."""
     for name, clocks in (("eval.csv", ("wall_time",)), ("progress.csv", ("wall_time", "sps"))):
+        if not (record / name).exists():  # progress.csv: records kept before it was
+            continue
         old, new = _rows(record / name, clocks), _rows(retrained / name, clocks)
         for step, row in old.items():
             differ = sorted(k for k, v in row.items() if new.get(step, {}).get(k) != v)
@@ -172,7 +177,7 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
         print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
         missing.append(c)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
-    with concurrent.futures.ProcessPoolExecutor(max(1, workers), mp_context=context) as pool:
+    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         futures = [pool.submit(retrain, c.run.path, c.records, into) for c in missing]
         for future in concurrent.futures.as_completed(futures):
             print(f"retrained {future.result()}: its eval.csv and progress.csv are the record's", flush=True)
@@ -321,6 +326,8 @@ def main() -> None:
     parser.add_argument("--retrain", type=Path, metavar="DIR", help="retrain here the chosen runs lacking a policy")
     parser.add_argument("--workers", type=int, default=2, help="retrainings at a time, one core each (default: 2)")
     args = parser.parse_args()
+    if args.workers < 1:
+        parser.error(f"--workers={args.workers} is invalid: must be at least 1")
     try:
         chosen = pick(args.records)
         if args.retrain is not None:

@@ -126,6 +126,8 @@ def test_a_folder_with_a_label_gives_that_label_alone_and_a_label_in_two_folders
     assert refused.stderr.strip() == f"agents: Hopper-v5 sac is in both {str(study)!r} and {str(parity)!r}: name one"
     bad = agents(study, policies, out, tmp_path / "b.md", f"{parity}:")
     assert bad.returncode == 2 and f"'{parity}:' is neither FOLDER nor FOLDER:LABEL" in bad.stderr
+    workers = agents(study, policies, out, tmp_path / "b.md", "--workers", "0")
+    assert workers.returncode == 2 and "--workers=0 is invalid: must be at least 1" in workers.stderr
 
 
 def test_a_run_without_its_policy_is_one_line_naming_it(tmp_path: Path) -> None:
@@ -159,6 +161,8 @@ def test_the_stops_of_a_run_come_from_the_sweeps_events(tmp_path: Path) -> None:
     later = {"time": "2026-12-21T10:07:00+0000", "event": "start", "run": "Hopper-v5/sac/seed_0", "mode": "restart"}
     with events.open("a") as f:
         f.write(json.dumps(later) + "\n")
+    assert agents_script.stops(tmp_path, run, 10_000) == []
+    events.unlink()  # a run trained without a sweep: no stops known
     assert agents_script.stops(tmp_path, run, 10_000) == []
 
 
