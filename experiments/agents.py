@@ -164,18 +164,31 @@ def made_before(chosen: Chosen, out: Path) -> bool:
     return agent.get("records") == shown_path(str(chosen.run.path)) and same_config and has_policy(dest)
 
 
+def policy_source(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> tuple[Path | None, bool]:
+    """Where the chosen run's policy is, and whether it was trained again: under ``policies``; else the agent made
+    before from it in OUT (committed, its machine gone); else under ``retrained``; else nowhere (None)."""
+    rel = chosen.run.path.relative_to(chosen.records)
+    if has_policy(policies / rel):
+        return policies / rel, False
+    if made_before(chosen, out):
+        dest = out / chosen.run.env / chosen.run.label
+        return dest, bool(json.loads((dest / "agent.json").read_text()).get("retrained"))
+    if retrained is not None and has_policy(retrained / rel):
+        return retrained / rel, True
+    return None, False
+
+
 def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path, workers: int) -> None:
     """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is in none of the folders."""
     missing = []
     for c in chosen:
         rel = c.run.path.relative_to(c.records)
-        if has_policy(policies / rel) or made_before(c, out):
-            continue
-        if has_policy(into / rel):
-            check_same(c.run.path, into / rel)  # a retraining finished earlier: kept if it is still the record's
-            continue
-        print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
-        missing.append(c)
+        source, _ = policy_source(c, policies, into, out)
+        if source == into / rel:
+            check_same(c.run.path, source)  # a retraining finished earlier: kept if it is still the record's
+        elif source is None:
+            print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
+            missing.append(c)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         futures = [pool.submit(retrain, c.run.path, c.records, into) for c in missing]
@@ -184,21 +197,15 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
 
 
 def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> dict[str, Any]:
-    """Copies the run's policy, from ``policies`` or else ``retrained``, with its config, and writes agent.json;
-    an agent made before from the same run (committed, its machine gone) is kept as it is."""
+    """Copies the run's policy (``policy_source``) into OUT with its config, and writes agent.json."""
     run = chosen.run
-    rel = run.path.relative_to(chosen.records)
     dest = out / run.env / run.label
-    source = policies / rel
-    if not has_policy(source) and retrained is not None and has_policy(retrained / rel):
-        source = retrained / rel
-    was_retrained = source != policies / rel
-    if not has_policy(source) and made_before(chosen, out):
-        source, was_retrained = dest, bool(json.loads((dest / "agent.json").read_text()).get("retrained"))
-    if not has_policy(source):
-        lacking = ", ".join(n for n in POLICY_FILES if not (source / n).exists())
+    source, was_retrained = policy_source(chosen, policies, retrained, out)
+    if source is None:
+        expected = policies / run.path.relative_to(chosen.records)
+        lacking = ", ".join(n for n in POLICY_FILES if not (expected / n).exists())
         raise ConfigError(
-            f"policies={str(policies)!r} is invalid: {str(source)!r} lacks {lacking} (--retrain DIR trains it again)"
+            f"policies={str(policies)!r} is invalid: {str(expected)!r} lacks {lacking} (--retrain DIR trains it again)"
         )
     dest.mkdir(parents=True, exist_ok=True)
     for name in POLICY_FILES if source != dest else ():
