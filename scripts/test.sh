@@ -22,7 +22,7 @@ echo "== docs"; NO_MKDOCS_2_WARNING=1 .venv/bin/mkdocs build --strict --site-dir
 # two workers, each file on one of them (module fixtures are built once): the suite is compile-bound
 echo "== fast tests"; .venv/bin/python -m pytest -m "not slow" -q --durations=10 -n 2 --dist loadfile
 if [ "${1:-}" != "--fast" ]; then
-  # two workers here too, each taking the next test as it frees (the eight Pendulum checks, 1-3 minutes each,
+  # two workers here too, each taking the next test as it frees (the six Pendulum checks, 1-3 minutes each,
   # were all on one worker when each file had one, the critical path of the step); the tests that start a
   # local Slurm or Ray stay together on one worker (xdist_group), so that no two clusters start at once, and
   # so do those of one costly module fixture, so that it is built once

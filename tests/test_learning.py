@@ -22,9 +22,16 @@ STEPS: dict[Algo, int] = {"dpsac": 10_000, "sac": 10_000, "td3": 15_000}
 @pytest.mark.slow
 @pytest.mark.parametrize(
     ("algo", "seed", "matmul_dtype"),
-    [(a, s, "float32") for a in ("dpsac", "sac", "td3") for s in (0, 1)]
-    # bfloat16 matmuls (opt-in) must learn as float32's do; TD3's networks take the same path (test_agents.py)
-    + [("dpsac", 0, "bfloat16"), ("sac", 0, "bfloat16")],
+    # two seeds of each algorithm; SAC's and DP-SAC's second runs with bfloat16 matmuls (opt-in), which must
+    # learn as float32's do (TD3's networks take the same path, test_agents.py): one check covers both questions
+    [
+        ("dpsac", 0, "float32"),
+        ("dpsac", 1, "bfloat16"),
+        ("sac", 0, "float32"),
+        ("sac", 1, "bfloat16"),
+        ("td3", 0, "float32"),
+        ("td3", 1, "float32"),
+    ],
 )
 def test_learns_pendulum(algo: Algo, seed: int, matmul_dtype: MatmulDtype, tmp_path: Path) -> None:
     cfg = Config(
