@@ -37,9 +37,10 @@ from typing import Any, NamedTuple
 
 from dpsac.config import Config, ConfigError
 from dpsac.report import shown_path
+from dpsac.report.history import stops
 from dpsac.report.load import RunData, load_runs
+from dpsac.report.same import first_difference
 from dpsac.runs import atomic_write_bytes
-from dpsac.sweep import SWEEP_DIR
 
 POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
 LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
@@ -86,52 +87,14 @@ def pick(folders: Sequence[tuple[Path, str | None]]) -> list[Chosen]:
     return [Chosen(median_run(runs), root, len(runs)) for _, (root, runs) in sorted(groups.items())]
 
 
-def stops(records: Path, run_dir: Path, checkpoint_every: int) -> list[int]:
-    """The steps the run's training stopped at and resumed from, in order, from the sweep's events.
-
-    A SIGTERM checkpoints where the run stands (an ``interrupted`` event names the step); a run killed outright
-    resumes from its last periodic checkpoint, at or below the step its status had reached. A fresh start or a
-    restart without a checkpoint begins the history again.
-    """
-    name = str(run_dir.relative_to(records))
-    path = records / SWEEP_DIR / "events.jsonl"
-    if not path.exists():  # a run not trained by a sweep: taken as never stopped, which check_same then tests
-        return []
-    events = [json.loads(line) for line in path.read_text().splitlines() if line]
-    points: list[int] = []
-    interrupted: int | None = None
-    for e in sorted((e for e in events if e.get("run") == name), key=lambda e: str(e["time"])):
-        if e["event"] == "interrupted":
-            interrupted = int(e["step"])
-        elif e["event"] == "start":
-            if e.get("mode") == "resume":
-                reached = int(e["reached"])
-                points.append(reached if reached == interrupted else reached - reached % checkpoint_every)
-            else:
-                points = []
-            interrupted = None
-    return points
-
-
-def _rows(path: Path, clocks: tuple[str, ...]) -> dict[str, dict[str, str]]:
-    with open(path, newline="") as f:
-        return {r["step"]: {k: v for k, v in r.items() if k not in clocks} for r in csv.DictReader(f)}
-
-
 def check_same(record: Path, retrained: Path) -> None:
-    """Every row of the record's eval.csv and progress.csv, in the record's columns but for the clocks, is in the
-    retrained run's (which may log more columns, and has a row more at each of its stops)."""
-    for name, clocks in (("eval.csv", ("wall_time",)), ("progress.csv", ("wall_time", "sps"))):
-        if not (record / name).exists():  # progress.csv: records kept before it was
-            continue
-        old, new = _rows(record / name, clocks), _rows(retrained / name, clocks)
-        for step, row in old.items():
-            differ = sorted(k for k, v in row.items() if new.get(step, {}).get(k) != v)
-            if differ or step not in new:
-                raise ConfigError(
-                    f"the run retrained in {str(retrained)!r} is not the one recorded in {str(record)!r}: its "
-                    f"{name} differs at step {step} ({', '.join(differ[:4]) or 'no such row'}); the agent is not kept"
-                )
+    """ConfigError unless the retrained run's records hold every row of the record's (``first_difference``)."""
+    differ = first_difference(record, retrained)
+    if differ is not None:
+        raise ConfigError(
+            f"the run retrained in {str(retrained)!r} is not the one recorded in {str(record)!r}: {differ}; the "
+            "agent is not kept"
+        )
 
 
 def retrain(run_path: Path, records: Path, policies: Path) -> Path:
@@ -142,7 +105,8 @@ def retrain(run_path: Path, records: Path, policies: Path) -> Path:
     cfg = Config(**{**saved, "out": str(policies)})
     directory = policies / run_path.relative_to(records)
     overwrite = True
-    for step in [*stops(records, run_path, cfg.checkpoint_every), cfg.total_steps]:
+    name = run_path.relative_to(records).as_posix()
+    for step in [*stops(records, name, cfg.checkpoint_every), cfg.total_steps]:
         train(dataclasses.replace(cfg, total_steps=step), resume=not overwrite, overwrite=overwrite, progress=False)
         overwrite = False
     check_same(run_path, directory)

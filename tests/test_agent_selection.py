@@ -16,6 +16,8 @@ from pathlib import Path
 
 import pytest
 
+from dpsac.report.history import stops
+
 from helpers import write_run
 
 SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "agents.py"
@@ -141,31 +143,6 @@ def test_a_run_without_its_policy_is_one_line_naming_it(tmp_path: Path) -> None:
     ]
 
 
-def test_the_stops_of_a_run_come_from_the_sweeps_events(tmp_path: Path) -> None:
-    run = tmp_path / "Hopper-v5" / "sac" / "seed_0"
-    lines: list[tuple[str, str, dict[str, object]]] = [
-        ("00", "start", {"mode": "fresh"}),
-        ("01", "interrupted", {"step": 25757, "signal": "SIGTERM"}),  # checkpointed where it stood
-        ("02", "start", {"mode": "resume", "reached": 25757}),
-        ("04", "start", {"mode": "resume", "reached": 35000}),  # killed outright: its checkpoint was at 30,000
-        ("03", "start", {"mode": "fresh", "run": "Hopper-v5/dpsac/seed_0"}),  # another run's
-        ("05", "interrupted", {"step": 40000, "signal": "SIGTERM"}),
-        ("06", "start", {"mode": "resume", "reached": 40000}),  # on a checkpoint's step: either way the same
-    ]
-    events = tmp_path / "_sweep" / "events.jsonl"
-    events.parent.mkdir()
-    rows = [{"time": f"2026-12-21T10:{t}:00+0000", "event": e, "run": "Hopper-v5/sac/seed_0", **x} for t, e, x in lines]
-    events.write_text("".join(json.dumps(r) + "\n" for r in sorted(rows, key=lambda r: str(r["event"]))))  # any order
-    assert agents_script.stops(tmp_path, run, 10_000) == [25757, 30000, 40000]
-    # a restart without a checkpoint begins the run's history again
-    later = {"time": "2026-12-21T10:07:00+0000", "event": "start", "run": "Hopper-v5/sac/seed_0", "mode": "restart"}
-    with events.open("a") as f:
-        f.write(json.dumps(later) + "\n")
-    assert agents_script.stops(tmp_path, run, 10_000) == []
-    events.unlink()  # a run trained without a sweep: no stops known
-    assert agents_script.stops(tmp_path, run, 10_000) == []
-
-
 def _sweep(out: Path) -> list[str]:
     sets = ["exploration_steps=200", "hidden=32,32", "batch_size=64", "eval_every=300", "eval_episodes=1"]
     sets += ["checkpoint_every=300", "log_every=100", "device=cpu", "total_steps=1200"]
@@ -189,8 +166,8 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     proc.stderr.close()
     again = subprocess.run(_sweep(out), capture_output=True, text=True, timeout=300)
     assert again.returncode == 0, again.stdout + again.stderr
-    stops = agents_script.stops(out, run, 300)
-    assert len(stops) == 1 and stops[0] > 400, stops
+    points = stops(out, "Hopper-v5/sac/seed_0", 300)
+    assert len(points) == 1 and points[0] > 400, points
     # the records a study commits: no policy; the policy lost with the machine
     kept = records / "Hopper-v5" / "sac" / "seed_0"
     kept.mkdir(parents=True)
