@@ -1,13 +1,15 @@
 """The study's results page from its records, by the analysis its plan fixes (docs/study/plan.md).
 
     python experiments/study_report.py [docs/study/runs] [--out docs/study] [--readme README.md]
-        [--videos docs/img/agents]
+        [--videos docs/img/agents] [--earlier docs/parity/tanh-eps/runs]
 
 Two reports of the runs: the primary score (each seed's mean over its evaluations in (75k, 100k]: `dpsac report
 RUNS --out OUT --budgets 100000 --compare dpsac:sac --compare-window 25000 --bootstrap-band`) into OUT, and the
 secondary (the evaluation at 100k) into OUT/at-budget. Then OUT/README.md: the answer per task by the plan's
 verdict rule, the Table 2-shaped table beside the paper's figures at 1M steps (and TD3's 100k figures where the
-parity runs have them), the figures, and the commands. Whatever follows the marker line in an existing README.md
+parity runs have them), the figures, the permutation p-values, the runs that were stopped and resumed or started
+again, the plan's reproducibility check against the earlier records of some of its seeds (EARLIER), and the
+commands. Whatever follows the marker line in an existing README.md
 (the hand-written part of the page) is kept as it is. Each task's video of its DP-SAC agent (VIDEOS/<task>.webm,
 written by experiments/agents.py) is embedded where it exists. With --readme, the block between README_START and
 README_END in that file becomes the short table of the verdicts, for the project's landing page.
@@ -22,8 +24,11 @@ import os
 from pathlib import Path
 from typing import Any
 
-from dpsac.config import ConfigError
+from dpsac.config import Config, ConfigError
 from dpsac.report import ReportOptions, make_report
+from dpsac.report.history import fresh_starts, stops
+from dpsac.report.load import load_runs
+from dpsac.report.same import first_difference
 from dpsac.runs import atomic_write_bytes
 
 TASKS = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -42,6 +47,9 @@ MARKER = "<!-- Everything below this line is written by hand; experiments/study_
 README_START = "<!-- the study's verdicts: experiments/study_report.py --readme writes from here -->"
 README_END = "<!-- to here -->"
 VIDEOS = Path("docs/img/agents")
+# the plan's reproducibility check: earlier SAC records at the plan's settings (without the bias diagnostic), of
+# Hopper-v5 seeds 4-9 and Walker2d-v5 seeds 0-4, against the study's runs of the same seeds; it decides nothing
+EARLIER, EARLIER_LABEL = Path("docs/parity/tanh-eps/runs"), "sac-tanh-eps"
 
 
 def report(runs: Path, out: Path, window: int, reps: int) -> dict[str, Any]:
@@ -77,6 +85,11 @@ def interval(d: dict[str, Any], digits: int = 0) -> str:
     return f"{d['point']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]"
 
 
+def verdict(c: dict[str, Any]) -> str:
+    """The plan's words for a comparison's verdict: "DP-SAC behind" is "SAC ahead"."""
+    return "SAC ahead" if c["verdict"] == "DP-SAC behind" else str(c["verdict"])
+
+
 def runs_done(summary: dict[str, Any]) -> int:
     return sum(1 for r in summary["runs"] if r["state"] == "done" and r["step"] >= r["total_steps"])
 
@@ -87,7 +100,7 @@ def answer(primary: dict[str, dict[str, Any]], aggregate: dict[str, Any] | None,
     for env in TASKS:
         c = primary.get(env)
         parts.append(
-            f"{env}: {c['verdict'] if c else 'not run yet'}" + (f" ({interval(c['mean_difference'])})" if c else "")
+            f"{env}: {verdict(c) if c else 'not run yet'}" + (f" ({interval(c['mean_difference'])})" if c else "")
         )
     lead = (
         "After 100,000 steps, with 10 seeds of each on every task, "
@@ -105,10 +118,11 @@ def answer(primary: dict[str, dict[str, Any]], aggregate: dict[str, Any] | None,
         None,
     )
     if poi:
+        low, high = poi["ci95"]
+        across = "DP-SAC ahead" if low > 0.5 else "SAC ahead" if high < 0.5 else "no difference shown"
         text += (
             f" Across the tasks, the probability that a DP-SAC run beats a SAC run is {poi['p']:.2f} "
-            f"[{poi['ci95'][0]:.2f}, {poi['ci95'][1]:.2f}]"
-            + (" (no difference shown)." if poi["ci95"][0] <= 0.5 <= poi["ci95"][1] else ".")
+            f"[{low:.2f}, {high:.2f}] ({across})."
         )
     return text
 
@@ -134,7 +148,7 @@ def table(primary: dict[str, dict[str, Any]], secondary: dict[str, dict[str, Any
         )
         lines.append(
             f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {ratio_text} | "
-            f"{c['verdict']} | {interval(s['mean_difference']) if s else '-'} | {t} | {paper} |"
+            f"{verdict(c)} | {interval(s['mean_difference']) if s else '-'} | {t} | {paper} |"
         )
     return lines
 
@@ -151,7 +165,7 @@ def readme_block(primary: dict[str, dict[str, Any]], done: int, complete: bool) 
     for env in TASKS:
         c = primary.get(env)
         lines.append(
-            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {c['verdict']} |"
+            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {verdict(c)} |"
             if c
             else f"| {env} | not run yet | | | |"
         )
@@ -176,6 +190,75 @@ def write_readme(path: Path, block: list[str]) -> None:
     atomic_write_bytes(path, text.encode())  # the landing page and the study's: whole or not at all
 
 
+def p_values(primary: dict[str, dict[str, Any]]) -> list[str]:
+    """The permutation p-values of the IQM difference, which the plan reports and lets decide nothing."""
+    found = [f"{env} {primary[env]['iqm_permutation_p']:.2f}" for env in TASKS if env in primary]
+    if not found:
+        return []
+    return [
+        "The two-sided permutation p-values of IQM(DP-SAC) − IQM(SAC), reported as the plan says and deciding "
+        "nothing: " + ", ".join(found) + ".",
+        "",
+    ]
+
+
+def resumed_lines(runs: Path) -> list[str]:
+    """Every run that was stopped and resumed, or started again from 0, from the sweep's events (the plan)."""
+    resumed, again = [], []
+    for run in sorted(load_runs(runs), key=lambda r: (r.env, r.label, r.seed)):
+        name = run.path.relative_to(runs).as_posix()
+        every = json.loads((run.path / "config.json").read_text())["config"].get("checkpoint_every")
+        points = stops(runs, name, int(every or Config().checkpoint_every))
+        if points:
+            resumed.append(f"{name} (from step {', '.join(f'{p:,}' for p in points)})")
+        if fresh_starts(runs, name) > 1:
+            again.append(name)
+    lines = [
+        "Runs stopped and resumed from a checkpoint, where each resume started the episode in progress afresh "
+        "([reliability](../reliability.md)): " + ("; ".join(resumed) if resumed else "none") + ".",
+    ]
+    if again:
+        lines.append("")
+        lines.append(
+            "Runs started again from step 0, their checkpoint gone with the machine that trained them (each run's "
+            "records are those of its last start alone): " + "; ".join(again) + "."
+        )
+    return [*lines, ""]
+
+
+def reproducibility_lines(runs: Path, earlier: Path, label: str) -> list[str]:
+    """The plan's check: each earlier record against the study's run of the same task and seed, digit for digit
+    but for the clocks (``first_difference``); it decides nothing."""
+    if not earlier.is_dir():
+        return []
+    study = {(r.env, r.seed): r for r in load_runs(runs) if r.label == "sac" and r.finished}
+    old = sorted((r for r in load_runs(earlier) if r.label == label), key=lambda r: (r.env, r.seed))
+    same, differ, pending = [], [], []
+    for r in old:
+        mine = study.get((r.env, r.seed))
+        if mine is None:
+            pending.append(f"{r.env} seed {r.seed}")
+        elif (where := first_difference(r.path, mine.path)) is None:
+            same.append(f"{r.env} seed {r.seed}")
+        else:
+            differ.append(f"{r.env} seed {r.seed}: {where}")
+    text = (
+        f"Reproducibility (decides nothing): the study's SAC runs against the {len(old)} earlier records of the same "
+        f"seeds at the same settings, without the bias diagnostic (`{earlier}`): "
+    )
+    if same or differ:
+        text += (
+            f"identical in every row of eval.csv and progress.csv but the clocks: {len(same)} of the "
+            f"{len(same) + len(differ)} compared"
+        )
+        text += "." if not differ else "; the others part here: " + "; ".join(differ) + "."
+    else:
+        text += "none compared yet."
+    if pending:
+        text += " Not run yet: " + ", ".join(pending) + "."
+    return [text, ""]
+
+
 def video_lines(out: Path, videos: Path) -> list[str]:
     """Each task's DP-SAC agent playing, where its WebM exists: HTML, which the site plays inline."""
     found = [(env, videos / f"{env}.webm") for env in TASKS if (videos / f"{env}.webm").exists()]
@@ -193,7 +276,9 @@ def video_lines(out: Path, videos: Path) -> list[str]:
     ]
 
 
-def page(runs: Path, out: Path, reps: int = REPS, videos: Path = VIDEOS) -> tuple[str, list[str]]:
+def page(
+    runs: Path, out: Path, reps: int = REPS, videos: Path = VIDEOS, earlier: Path = EARLIER
+) -> tuple[str, list[str]]:
     """The page, and the landing page's block."""
     primary_summary = report(runs, out, WINDOW, reps)
     secondary_summary = report(runs, out / "at-budget", 0, reps)
@@ -216,6 +301,9 @@ def page(runs: Path, out: Path, reps: int = REPS, videos: Path = VIDEOS) -> tupl
         "",
         *table(primary, secondary),
         "",
+        *p_values(primary),
+        *resumed_lines(runs),
+        *reproducibility_lines(runs, earlier, EARLIER_LABEL),
         "![Learning curves: mean over seeds, shaded the 95% bootstrap interval of the mean](curves.png)",
         "",
         "![Probability of improvement and aggregate IQM of normalised scores](aggregate.png)",
@@ -248,11 +336,14 @@ def main() -> None:
     p.add_argument("--reps", type=int, default=REPS, help=f"bootstrap resamples (default: {REPS}, the plan's)")
     p.add_argument("--readme", type=Path, help="also write the verdicts' table into this file, between its markers")
     p.add_argument("--videos", type=Path, default=VIDEOS, help=f"the agents' WebMs (default: {VIDEOS})")
+    p.add_argument(
+        "--earlier", type=Path, default=EARLIER, help=f"the reproducibility check's records (default: {EARLIER})"
+    )
     ns = p.parse_args()
     try:
         if ns.readme is not None:
             check_readme(ns.readme)
-        text, block = page(ns.runs, ns.out, ns.reps, ns.videos)
+        text, block = page(ns.runs, ns.out, ns.reps, ns.videos, ns.earlier)
         if ns.readme is not None:
             write_readme(ns.readme, block)
     except ConfigError as e:

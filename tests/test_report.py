@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import re
@@ -622,6 +623,28 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
             for seed, v in enumerate(values):
                 evals = [(steps[0], -1000.0)] + [(s, float(v)) for s in steps[1:]]  # 75k is outside the window
                 write_run(root, env, label, seed, evals, total=100_000)
+    # the sweep's events: Hopper-v5 seed 1 of SAC stopped by SIGTERM at 42,000 and resumed; Walker2d-v5 seed 0 of
+    # DP-SAC started again from 0 (its checkpoint lost with a machine)
+    events = [
+        ("00", "start", "Hopper-v5/sac/seed_1", {"mode": "fresh"}),
+        ("01", "interrupted", "Hopper-v5/sac/seed_1", {"step": 42000, "signal": "SIGTERM"}),
+        ("02", "start", "Hopper-v5/sac/seed_1", {"mode": "resume", "reached": 42000}),
+        ("03", "start", "Walker2d-v5/dpsac/seed_0", {"mode": "fresh"}),
+        ("04", "start", "Walker2d-v5/dpsac/seed_0", {"mode": "fresh"}),
+    ]
+    (root / "_sweep").mkdir()
+    (root / "_sweep" / "events.jsonl").write_text(
+        "".join(
+            json.dumps({"time": f"2026-12-21T10:{t}:00+0000", "event": e, "run": run, **x}) + "\n"
+            for t, e, run, x in events
+        )
+    )
+    # the reproducibility check's earlier records: Hopper-v5 seed 0 the same digits, seed 1 not, seed 7 not run
+    earlier = tmp_path / "earlier"
+    for seed, bump in ((0, 0.0), (1, 0.5), (7, 0.0)):
+        v = scores["Hopper-v5"][0][seed] if seed < 3 else 0.0
+        evals = [(steps[0], -1000.0)] + [(s, v + bump) for s in steps[1:]]
+        write_run(earlier, "Hopper-v5", "sac-tanh-eps", seed, evals)
     out.mkdir()
     marker = "<!-- Everything below this line is written by hand; experiments/study_report.py keeps it. -->"
     (out / "README.md").write_text(f"old\n{marker}\n\n## Earlier findings\n\nBy hand.\n")
@@ -636,6 +659,7 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
     (videos / "Hopper-v5.webm").write_bytes(b"webm")
     script = Path(__file__).parents[1] / "experiments" / "study_report.py"
     argv = [sys.executable, str(script), str(root), "--out", str(out), "--reps", "30", "--videos", str(videos)]
+    argv += ["--earlier", str(earlier)]
     done = subprocess.run(
         [*argv, "--readme", str(landing)], capture_output=True, text=True, cwd=Path(__file__).parents[1]
     )
@@ -652,6 +676,12 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
     assert "Ant-v5: not run yet" in first and "HalfCheetah-v5: not run yet" in first
     assert "| Hopper-v5 | 110 ± 10 (3) | 510 ± 10 (3) | +400 [" in page and "| Ant-v5 | not run yet |" in page
     assert "12 of 80 runs done" in page and page.endswith("## Earlier findings\n\nBy hand.\n")
+    assert "reported as the plan says and deciding nothing: Hopper-v5 0." in page
+    assert "resumed from a checkpoint" in page and ": Hopper-v5/sac/seed_1 (from step 42,000)." in page
+    assert "started again from step 0" in page and "of its last start alone): Walker2d-v5/dpsac/seed_0." in page
+    assert "but the clocks: 1 of the 2 compared; the others part here" in page
+    assert "part here: Hopper-v5 seed 1: its eval.csv differs at step 80000 (return_mean, returns)." in page
+    assert "Not run yet: Hopper-v5 seed 7." in page
     assert page.count(marker) == 1 and "old" not in page.split(marker)[0]
     (c,) = [c for c in json.loads((out / "summary.json").read_text())["comparisons"] if c["env"] == "Hopper-v5"]
     assert c["window"] == 25_000 and c["a_stat"]["mean"] == pytest.approx(510.0)
@@ -683,3 +713,18 @@ def test_pages_name_paths_relative_to_the_working_directory_or_the_home_never_a_
     assert shown_path("/srv/runs") == "/srv/runs" and shown_path("runs") == "runs"
     assert shown_path("--seeds") == "--seeds"  # a sweep's other arguments pass through
     assert shown_path(str(home)) == str(home)  # the home itself: "~/" alone would read as a typo
+
+
+def test_the_study_page_words_each_verdict_as_its_plan_does() -> None:
+    script = Path(__file__).parents[1] / "experiments" / "study_report.py"
+    spec = importlib.util.spec_from_file_location("study_report", script)
+    assert spec is not None and spec.loader is not None
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    assert study.verdict({"verdict": "DP-SAC behind"}) == "SAC ahead"
+    assert study.verdict({"verdict": "DP-SAC ahead"}) == "DP-SAC ahead"
+    assert study.verdict({"verdict": "no difference shown"}) == "no difference shown"
+    c = {"verdict": "DP-SAC behind", "mean_difference": {"point": -50.0, "low": -90.0, "high": -10.0}}
+    poi = {"probability_of_improvement": [{"x": "dpsac", "y": "sac", "p": 0.3, "ci95": [0.2, 0.45]}]}
+    first = study.answer({"Ant-v5": c}, poi, True)
+    assert "Ant-v5: SAC ahead (-50 [-90, -10])" in first and "is 0.30 [0.20, 0.45] (SAC ahead)." in first
