@@ -12,8 +12,13 @@ cd "$(dirname "$0")/.."
 ROOT=${STUDY_ROOT:-$HOME/study}
 PY=.venv/bin/python
 [ -x "$PY" ] || bash scripts/setup.sh
+# the finished runs, and those the trainer stopped as diverged (kept apart by benchmarks/study.sh: results too)
 done_runs=$(grep -l '"state": "done"' docs/study/runs/*/*/seed_*/status.json 2>/dev/null | wc -l)
-[ "$done_runs" -eq 80 ] || { echo "study_finish: $done_runs of 80 runs are done; bash benchmarks/study.sh goes on" >&2; exit 1; }
+diverged=$(grep -l '"state": "diverged"' docs/study/diverged/*/*/seed_*/status.json 2>/dev/null | wc -l)
+[ $((done_runs + diverged)) -eq 80 ] || {
+  echo "study_finish: $done_runs of 80 runs are done and $diverged diverged; bash benchmarks/study.sh goes on" >&2
+  exit 1
+}
 export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
 "$PY" experiments/agents.py docs/study/runs docs/parity/runs:td3 --policies "$ROOT/runs" --retrain "$ROOT/retrain" \
   --out agents --page docs/agents.md --videos docs/img/agents

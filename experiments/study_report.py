@@ -1,7 +1,7 @@
 """The study's results page from its records, by the analysis its plan fixes (docs/study/plan.md).
 
     python experiments/study_report.py [docs/study/runs] [--out docs/study] [--readme README.md]
-        [--videos docs/img/agents] [--earlier docs/parity/tanh-eps/runs]
+        [--videos docs/img/agents] [--earlier docs/parity/tanh-eps/runs] [--diverged docs/study/diverged]
 
 Two reports of the runs: the primary score (each seed's mean over its evaluations in (75k, 100k]: `dpsac report
 RUNS --out OUT --budgets 100000 --compare dpsac:sac --compare-window 25000 --bootstrap-band`) into OUT, and the
@@ -22,13 +22,17 @@ import json
 import math
 import os
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
+
+import numpy as np
 
 from dpsac.config import Config, ConfigError
 from dpsac.report import ReportOptions, make_report
+from dpsac.report.compare import compare_values
 from dpsac.report.history import fresh_starts, stops
-from dpsac.report.load import load_runs
+from dpsac.report.load import RunData, load_runs
 from dpsac.report.same import first_difference
+from dpsac.report.stats import display, window_mask
 from dpsac.runs import atomic_write_bytes
 
 TASKS = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
@@ -50,6 +54,9 @@ VIDEOS = Path("docs/img/agents")
 # the plan's reproducibility check: earlier SAC records at the plan's settings (without the bias diagnostic), of
 # Hopper-v5 seeds 4-9 and Walker2d-v5 seeds 0-4, against the study's runs of the same seeds; it decides nothing
 EARLIER, EARLIER_LABEL = Path("docs/parity/tanh-eps/runs"), "sac-tanh-eps"
+# the records of the runs the trainer stopped as diverged, which benchmarks/study.sh keeps apart from RUNS and
+# never trains again: the plan scores each over the evaluations of the window it reached
+DIVERGED = Path("docs/study/diverged")
 
 
 def report(runs: Path, out: Path, window: int, reps: int) -> dict[str, Any]:
@@ -94,13 +101,26 @@ def runs_done(summary: dict[str, Any]) -> int:
     return sum(1 for r in summary["runs"] if r["state"] == "done" and r["step"] >= r["total_steps"])
 
 
-def answer(primary: dict[str, dict[str, Any]], aggregate: dict[str, Any] | None, complete: bool) -> str:
-    """The first paragraph: the verdict on each task, and across them."""
+def answer(
+    primary: dict[str, dict[str, Any]],
+    aggregate: dict[str, Any] | None,
+    complete: bool,
+    lowest: dict[str, dict[str, Any]] | None = None,
+) -> str:
+    """The first paragraph: the verdict on each task (twice where a diverged run reached no score: ``lowest``
+    holds the comparison with it scored as the task's lowest), and across them."""
     parts = []
     for env in TASKS:
-        c = primary.get(env)
+        c, low = primary.get(env), (lowest or {}).get(env)
         parts.append(
-            f"{env}: {verdict(c) if c else 'not run yet'}" + (f" ({interval(c['mean_difference'])})" if c else "")
+            f"{env}: {verdict(c) if c else 'not run yet'}"
+            + (f" ({interval(c['mean_difference'])})" if c else "")
+            + (
+                f", and with its diverged run scored as the task's lowest, {verdict(low)} "
+                f"({interval(low['mean_difference'])})"
+                if low
+                else ""
+            )
         )
     lead = (
         "After 100,000 steps, with 10 seeds of each on every task, "
@@ -127,7 +147,11 @@ def answer(primary: dict[str, dict[str, Any]], aggregate: dict[str, Any] | None,
     return text
 
 
-def table(primary: dict[str, dict[str, Any]], secondary: dict[str, dict[str, Any]]) -> list[str]:
+def table(
+    primary: dict[str, dict[str, Any]],
+    secondary: dict[str, dict[str, Any]],
+    lowest: dict[str, dict[str, Any]] | None = None,
+) -> list[str]:
     td3 = td3_context()
     lines = [
         "| task | SAC mean ± S.D. (n) | DP-SAC mean ± S.D. (n) | difference [95% CI] | IQM ratio [95% CI] | verdict | "
@@ -142,15 +166,23 @@ def table(primary: dict[str, dict[str, Any]], secondary: dict[str, dict[str, Any
         if c is None:
             lines.append(f"| {env} | not run yet | | | | | | {t} | {paper} |")
             continue
-        ratio = c["iqm_ratio_ci"]
-        ratio_text = (
-            "-" if c["iqm_ratio"] is None else f"{c['iqm_ratio']:.2f} [{ratio['low']:.2f}, {ratio['high']:.2f}]"
-        )
         lines.append(
-            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {ratio_text} | "
+            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {ratio(c)} | "
             f"{verdict(c)} | {interval(s['mean_difference']) if s else '-'} | {t} | {paper} |"
         )
+        low = (lowest or {}).get(env)
+        if low is not None:
+            lines.append(
+                f"| {env}, its diverged run scored as the task's lowest | {fmt(low['b_stat'])} | "
+                f"{fmt(low['a_stat'])} | {interval(low['mean_difference'])} | {ratio(low)} | {verdict(low)} | "
+                "| | | |"
+            )
     return lines
+
+
+def ratio(c: dict[str, Any]) -> str:
+    r = c["iqm_ratio_ci"]
+    return "-" if c["iqm_ratio"] is None else f"{c['iqm_ratio']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"
 
 
 def readme_block(primary: dict[str, dict[str, Any]], done: int, complete: bool) -> list[str]:
@@ -276,31 +308,107 @@ def video_lines(out: Path, videos: Path) -> list[str]:
     ]
 
 
+def window_score(run: RunData) -> float | None:
+    """The primary score: the mean of the run's evaluations in (75k, 100k]; None where it reached none."""
+    inside = window_mask(run.steps, BUDGET, WINDOW)
+    return float(run.returns[inside].mean()) if inside.any() else None
+
+
+def compared(env: str, scored: dict[str, list[tuple[int, float]]], reps: int) -> dict[str, Any]:
+    """DP-SAC against SAC on ``env`` from each label's (seed, score) pairs, as ``dpsac report`` compares them."""
+    xs = {k: np.array([v for _, v in sorted(pairs)]) for k, pairs in scored.items()}
+    return compare_values(
+        env, "dpsac", "sac", BUDGET, (BUDGET, xs["dpsac"]), (BUDGET, xs["sac"]), reps, 0, WINDOW
+    ).to_dict()
+
+
+class Diverged(NamedTuple):
+    comparisons: dict[str, dict[str, Any]]  # per task with a diverged run: the comparison that counts
+    lowest: dict[str, dict[str, Any]]  # per task with a diverged run that reached no window: scored the lowest
+    notes: list[str]
+
+
+def diverged_comparisons(runs: Path, diverged: Path, reps: int) -> Diverged:
+    """The plan's rule for the runs the trainer stopped as diverged (their records under ``diverged``): each is
+    scored over the evaluations in the window it reached and joins its label's seeds; where one reached none,
+    the task's verdict is given twice, without it and with it scored as the lowest primary score of any run of
+    that task. Computed as ``dpsac report`` compares (``compare_values``, the same resamples and seed)."""
+    if not diverged.is_dir():
+        return Diverged({}, {}, [])
+    stopped = sorted((r for r in load_runs(diverged) if r.state == "diverged"), key=lambda r: (r.env, r.label, r.seed))
+    finished = [r for r in load_runs(runs) if r.finished]
+    comparisons: dict[str, dict[str, Any]] = {}
+    lowest: dict[str, dict[str, Any]] = {}
+    notes = []
+    for env in sorted({r.env for r in stopped}):
+        scored: dict[str, list[tuple[int, float]]] = {"dpsac": [], "sac": []}
+        for r in finished:
+            score = window_score(r)
+            if r.env == env and r.label in scored and score is not None:
+                scored[r.label].append((r.seed, score))
+        unscored = []
+        for r in (r for r in stopped if r.env == env and r.label in scored):
+            score = window_score(r)
+            reached = int(window_mask(r.steps, BUDGET, WINDOW).sum())
+            how = f"scored over the {reached} evaluation(s) it reached of (75k, 100k]" if reached else "no score"
+            notes.append(f"{env}: seed {r.seed} of {display(r.label)} diverged at step {r.step:,} ({how})")
+            if score is None:
+                unscored.append(r)
+            else:
+                scored[r.label].append((r.seed, score))
+
+        comparisons[env] = compared(env, scored, reps)
+        if unscored:
+            floor = min(v for k in scored for _, v in scored[k])
+            extra: dict[str, list[tuple[int, float]]] = {}
+            for r in unscored:
+                extra.setdefault(r.label, []).append((r.seed, floor))
+            lowest[env] = compared(env, {k: scored[k] + extra.get(k, []) for k in scored}, reps)
+    return Diverged(comparisons, lowest, notes)
+
+
+def diverged_lines(div: Diverged, where: Path) -> list[str]:
+    if not div.notes:
+        return []
+    return [
+        "Runs the trainer stopped as diverged (non-finite losses), which the plan counts as results: "
+        + "; ".join(div.notes)
+        + f". Their records are kept apart, in `{where}`, and were never trained again; the curves, the secondary "
+        "score and the statistics across the tasks are of the finished runs alone.",
+        "",
+    ]
+
+
 def page(
-    runs: Path, out: Path, reps: int = REPS, videos: Path = VIDEOS, earlier: Path = EARLIER
+    runs: Path,
+    out: Path,
+    reps: int = REPS,
+    videos: Path = VIDEOS,
+    earlier: Path = EARLIER,
+    diverged: Path = DIVERGED,
 ) -> tuple[str, list[str]]:
     """The page, and the landing page's block."""
     primary_summary = report(runs, out, WINDOW, reps)
     secondary_summary = report(runs, out / "at-budget", 0, reps)
-    primary, secondary = by_task(primary_summary), by_task(secondary_summary)
+    div = diverged_comparisons(runs, diverged, reps)
+    primary, secondary = {**by_task(primary_summary), **div.comparisons}, by_task(secondary_summary)
     done = runs_done(primary_summary)
-    complete = (
-        done == 2 * SEEDS * len(TASKS)
-        and all(c["a_stat"]["n"] == SEEDS and c["b_stat"]["n"] == SEEDS for c in primary.values())
-        and len(primary) == len(TASKS)
-    )
+    complete = done + len(div.notes) == 2 * SEEDS * len(TASKS) and len(primary) == len(TASKS)
     lines = [
         "# Does DP-SAC beat SAC? The pre-registered study",
         "",
-        answer(primary, primary_summary.get("aggregate"), complete),
+        answer(primary, primary_summary.get("aggregate"), complete, div.lowest),
         "",
         f"Each seed's score is its mean evaluation return over the evaluations in (75k, 100k] (10 deterministic "
         f"episodes each); mean ± S.D. across seeds (n); the difference is DP-SAC − SAC with its 95% stratified "
-        f"bootstrap interval; {done} of {2 * SEEDS * len(TASKS)} runs done. The plan, fixed before the first run: "
+        f"bootstrap interval; {done} of {2 * SEEDS * len(TASKS)} runs done"
+        + (f" and {len(div.notes)} diverged" if div.notes else "")
+        + ". The plan, fixed before the first run: "
         "[plan.md](plan.md). The paper's columns are its Table 2 (1M steps, -v2 tasks), for scale only.",
         "",
-        *table(primary, secondary),
+        *table(primary, secondary, div.lowest),
         "",
+        *diverged_lines(div, diverged),
         *p_values(primary),
         *resumed_lines(runs),
         *reproducibility_lines(runs, earlier, EARLIER_LABEL),
@@ -339,11 +447,12 @@ def main() -> None:
     p.add_argument(
         "--earlier", type=Path, default=EARLIER, help=f"the reproducibility check's records (default: {EARLIER})"
     )
+    p.add_argument("--diverged", type=Path, default=DIVERGED, help=f"the diverged runs' records (default: {DIVERGED})")
     ns = p.parse_args()
     try:
         if ns.readme is not None:
             check_readme(ns.readme)
-        text, block = page(ns.runs, ns.out, ns.reps, ns.videos, ns.earlier)
+        text, block = page(ns.runs, ns.out, ns.reps, ns.videos, ns.earlier, ns.diverged)
         if ns.readme is not None:
             write_readme(ns.readme, block)
     except ConfigError as e:

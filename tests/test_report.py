@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from dpsac.cli import main
+from dpsac.report import ReportOptions, make_report
 from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutation_p
 from dpsac.report.load import load_runs
 from dpsac.report.stats import make_groups
@@ -625,7 +626,7 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
                 write_run(root, env, label, seed, evals, total=100_000)
     # the sweep's events: Hopper-v5 seed 1 of SAC stopped by SIGTERM at 42,000 and resumed; Walker2d-v5 seed 0 of
     # DP-SAC started again from 0 (its checkpoint lost with a machine)
-    events = [
+    events: list[tuple[str, str, str, dict[str, object]]] = [
         ("00", "start", "Hopper-v5/sac/seed_1", {"mode": "fresh"}),
         ("01", "interrupted", "Hopper-v5/sac/seed_1", {"step": 42000, "signal": "SIGTERM"}),
         ("02", "start", "Hopper-v5/sac/seed_1", {"mode": "resume", "reached": 42000}),
@@ -728,3 +729,46 @@ def test_the_study_page_words_each_verdict_as_its_plan_does() -> None:
     poi = {"probability_of_improvement": [{"x": "dpsac", "y": "sac", "p": 0.3, "ci95": [0.2, 0.45]}]}
     first = study.answer({"Ant-v5": c}, poi, True)
     assert "Ant-v5: SAC ahead (-50 [-90, -10])" in first and "is 0.30 [0.20, 0.45] (SAC ahead)." in first
+
+
+def test_the_study_scores_a_diverged_run_by_its_plans_rule(tmp_path: Path) -> None:
+    """A diverged run's score is its mean over the window's evaluations it reached; one that reached none gives its
+    task a second verdict, with it scored as the task's lowest; the rest is compared as `dpsac report` compares."""
+    script = Path(__file__).parents[1] / "experiments" / "study_report.py"
+    spec = importlib.util.spec_from_file_location("study_report", script)
+    assert spec is not None and spec.loader is not None
+    study = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(study)
+    runs, diverged = tmp_path / "runs", tmp_path / "diverged"
+    steps = [75_000, 80_000, 85_000, 90_000, 95_000, 100_000]
+    for label, values in (("sac", [100.0, 110.0, 120.0]), ("dpsac", [500.0, 510.0, 540.0])):
+        for seed, v in enumerate(values):
+            write_run(
+                runs, "Hopper-v5", label, seed, [(steps[0], -1000.0)] + [(s, v) for s in steps[1:]], total=100_000
+            )
+    assert study.diverged_comparisons(runs, diverged, 50) == ({}, {}, [])  # no diverged runs' folder
+    # with no diverged run, the comparison is the report's own, number for number
+    options = ReportOptions(
+        reps=50, budgets=(100_000,), compare=(("dpsac", "sac"),), compare_window=25_000, figures=False
+    )
+    (reported,) = make_report(runs, tmp_path / "report", options)["comparisons"]
+    scored = {"sac": [(0, 100.0), (1, 110.0), (2, 120.0)], "dpsac": [(0, 500.0), (1, 510.0), (2, 540.0)]}
+    assert study.compared("Hopper-v5", scored, 50) == reported
+    # SAC seed 3 diverged at 87,000 (its 80k and 85k evaluations in the window); DP-SAC seed 3 at 52,000 (none)
+    write_run(diverged, "Hopper-v5", "sac", 3, [(75_000, 0.0), (80_000, 50.0), (85_000, 70.0)], "diverged", 87_000)
+    write_run(diverged, "Hopper-v5", "dpsac", 3, [(50_000, 5.0)], "diverged", 52_000)
+    div = study.diverged_comparisons(runs, diverged, 50)
+    assert div.notes == [
+        "Hopper-v5: seed 3 of DP-SAC diverged at step 52,000 (no score)",
+        "Hopper-v5: seed 3 of SAC diverged at step 87,000 (scored over the 2 evaluation(s) it reached of (75k, 100k])",
+    ]
+    counted = div.comparisons["Hopper-v5"]
+    assert counted["b_stat"]["n"] == 4 and counted["b_stat"]["mean"] == pytest.approx((330.0 + 60.0) / 4)
+    assert counted["a_stat"]["n"] == 3 and counted["a_stat"]["mean"] == pytest.approx(1550.0 / 3)
+    low = div.lowest["Hopper-v5"]  # DP-SAC seed 3 scored as the task's lowest score, SAC seed 3's 60
+    assert low["a_stat"]["n"] == 4 and low["a_stat"]["mean"] == pytest.approx((1550.0 + 60.0) / 4)
+    assert low["b_stat"] == counted["b_stat"]
+    first = study.answer(div.comparisons, None, True, div.lowest)
+    assert "Hopper-v5: DP-SAC ahead (" in first and ", and with its diverged run scored as the task's lowest, " in first
+    rows = [line for line in study.table(div.comparisons, {}, div.lowest) if line.startswith("| Hopper-v5")]
+    assert len(rows) == 2 and rows[1].startswith("| Hopper-v5, its diverged run scored as the task's lowest | ")

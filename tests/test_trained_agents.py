@@ -26,8 +26,10 @@ STUDY = Path(__file__).resolve().parent.parent / "docs" / "study" / "runs"
 def test_the_agents_are_those_of_every_finished_set_of_seeds() -> None:
     # TD3 from the parity runs (the one task the project has TD3 runs of); SAC's and DP-SAC's once the study's 80
     # runs are all finished, as its plan's addendum fixes
+    # the runs the trainer stopped as diverged are results too, kept apart (benchmarks/study.sh), and no agent
     states = [json.loads(s.read_text())["state"] for s in STUDY.glob("*/*/seed_*/status.json")]
-    study_done = states.count("done") == 80
+    diverged = [json.loads(s.read_text())["state"] for s in (STUDY.parent / "diverged").glob("*/*/seed_*/status.json")]
+    study_done = states.count("done") + diverged.count("diverged") == 80
     expected = ["Hopper-v5/td3", *(f"{t}/{a}" for t in TASKS for a in LABELS if study_done)]
     assert [f"{d.parent.name}/{d.name}" for d in FOLDERS] == sorted(expected)
     for d in FOLDERS:
