@@ -3,16 +3,18 @@
     python experiments/study_report.py [docs/study/runs] [--out docs/study] [--readme README.md]
         [--videos docs/img/agents] [--earlier docs/parity/tanh-eps/runs] [--diverged docs/study/diverged]
 
-Two reports of the runs: the primary score (each seed's mean over its evaluations in (75k, 100k]: `dpsac report
-RUNS --out OUT --budgets 100000 --compare dpsac:sac --compare-window 25000 --bootstrap-band`) into OUT, and the
-secondary (the evaluation at 100k) into OUT/at-budget. Then OUT/README.md: the answer per task by the plan's
-verdict rule, the Table 2-shaped table beside the paper's figures at 1M steps (and TD3's 100k figures where the
-parity runs have them), the figures, the permutation p-values, the runs that were stopped and resumed or started
-again, the plan's reproducibility check against the earlier records of some of its seeds (EARLIER), and the
-commands. Whatever follows the marker line in an existing README.md
-(the hand-written part of the page) is kept as it is. Each task's video of its DP-SAC agent (VIDEOS/<task>.webm,
-written by experiments/agents.py) is embedded where it exists. With --readme, the block between README_START and
-README_END in that file becomes the short table of the verdicts, for the project's landing page.
+Two reports of the runs: the primary score (each seed's mean over its evaluations in (75k, 100k]: `dpsac report RUNS
+--out OUT --budgets 100000 --compare dpsac:sac --compare-window 25000 --bootstrap-band`) into OUT, and the secondary
+(the evaluation at 100k) into OUT/at-budget. Then OUT/README.md: the answer per task by the plan's verdict rule, the
+Table 2-shaped table beside the paper's figures at 1M steps (and TD3's 100k figures where the parity runs have
+them), the figures, the permutation p-values, the runs that were stopped and resumed or started again, the plan's
+reproducibility check against the earlier records of some of its seeds (EARLIER), and the commands; and the
+verdicts, in the plan's words, into OUT/summary.json under "study". Whatever follows the marker line in an existing
+README.md (the hand-written part of the page) is kept as it is. Each task's video of its DP-SAC agent
+(VIDEOS/<task>.webm, written by experiments/agents.py) is embedded where it exists. With --readme, the block between
+README_START and README_END in that file becomes the short table of the verdicts, for the project's landing page.
+The runs the trainer stopped as diverged, whose records benchmarks/study.sh keeps apart (DIVERGED), are scored by
+the plan's rule for them.
 """
 
 from __future__ import annotations
@@ -434,7 +436,24 @@ def page(
         "`docs/study/at-budget/` (the secondary score). The runs themselves: `bash benchmarks/study.sh`.",
         "",
     ]
+    write_verdicts(out / "summary.json", primary, div.lowest, complete)
     return "\n".join(lines), readme_block(primary, done, complete)
+
+
+def write_verdicts(
+    summary: Path, primary: dict[str, dict[str, Any]], lowest: dict[str, dict[str, Any]], complete: bool
+) -> None:
+    """The verdicts in the plan's words into the report's summary.json ("study"), beside its comparisons: per task,
+    the comparison that counts (with its diverged runs, where any) and, where one reached no score, the second."""
+    data = json.loads(summary.read_text())
+    data["study"] = {
+        "complete": complete,
+        "tasks": {
+            env: {"verdict": verdict(c), "comparison": c, **({"lowest": lowest[env]} if env in lowest else {})}
+            for env, c in sorted(primary.items())
+        },
+    }
+    atomic_write_bytes(summary, (json.dumps(data, indent=2) + "\n").encode())
 
 
 def main() -> None:

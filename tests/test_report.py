@@ -686,6 +686,9 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
     assert page.count(marker) == 1 and "old" not in page.split(marker)[0]
     (c,) = [c for c in json.loads((out / "summary.json").read_text())["comparisons"] if c["env"] == "Hopper-v5"]
     assert c["window"] == 25_000 and c["a_stat"]["mean"] == pytest.approx(510.0)
+    verdicts = json.loads((out / "summary.json").read_text())["study"]
+    assert verdicts["complete"] is False and sorted(verdicts["tasks"]) == ["Hopper-v5", "Walker2d-v5"]
+    assert verdicts["tasks"]["Hopper-v5"] == {"verdict": "DP-SAC ahead", "comparison": c}
     (s,) = [
         c
         for c in json.loads((out / "at-budget" / "summary.json").read_text())["comparisons"]
