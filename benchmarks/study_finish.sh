@@ -4,7 +4,9 @@
 # 1. the trained agents: each task's and label's median seed (the plan's addendum), and TD3's from the parity
 #    runs, into agents/ with docs/agents.md and each task's video of its DP-SAC agent; a policy lost with the
 #    machine that trained it is trained again under STUDY_ROOT/retrain and kept only if it matches its records;
-# 2. the study's page, docs/study/README.md, with those videos, and the verdicts' block of README.md.
+# 2. the study's page, docs/study/README.md, with those videos, and the verdicts' block of README.md;
+# 3. each seed's value at 50k and 100k (docs/study/at-steps), which the plan's last addendum holds the earlier
+#    findings against.
 # What stays to be written by hand: the page's part after its marker line (the earlier findings held against
 # this study's), and the README's animation.
 set -euo pipefail
@@ -23,3 +25,4 @@ export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
 "$PY" experiments/agents.py docs/study/runs docs/parity/runs:td3 --policies "$ROOT/runs" --retrain "$ROOT/retrain" \
   --out agents --page docs/agents.md --videos docs/img/agents
 "$PY" experiments/study_report.py docs/study/runs --out docs/study --readme README.md
+.venv/bin/dpsac report docs/study/runs --out docs/study/at-steps --budgets 50000 100000 --compare dpsac:sac
