@@ -5,10 +5,10 @@
 #    runs, into agents/ with docs/agents.md and each task's video of its DP-SAC agent; a policy lost with the
 #    machine that trained it is trained again under STUDY_ROOT/retrain and kept only if it matches its records;
 # 2. the study's page, docs/study/README.md, with those videos, and the verdicts' block of README.md;
-# 3. each seed's value at 50k and 100k (docs/study/at-steps), which the plan's last addendum holds the earlier
-#    findings against.
-# What stays to be written by hand: the page's part after its marker line (the earlier findings held against
-# this study's), and the README's animation.
+# 3. each seed's value at 50k and 100k (docs/study/at-steps), and by the plan's last addendum the earlier findings
+#    held against the study (docs/study/earlier.md).
+# What stays to be written by hand: the page's part after its marker line (what the earlier findings' table says,
+# in words, with a link to it), and the README's animation.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=${STUDY_ROOT:-$HOME/study}
@@ -26,3 +26,4 @@ export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
   --out agents --page docs/agents.md --videos docs/img/agents
 "$PY" experiments/study_report.py docs/study/runs --out docs/study --readme README.md
 .venv/bin/dpsac report docs/study/runs --out docs/study/at-steps --budgets 50000 100000 --compare dpsac:sac
+"$PY" experiments/earlier_findings.py

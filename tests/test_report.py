@@ -775,3 +775,55 @@ def test_the_study_scores_a_diverged_run_by_its_plans_rule(tmp_path: Path) -> No
     assert "Hopper-v5: DP-SAC ahead (" in first and ", and with its diverged run scored as the task's lowest, " in first
     rows = [line for line in study.table(div.comparisons, {}, div.lowest) if line.startswith("| Hopper-v5")]
     assert len(rows) == 2 and rows[1].startswith("| Hopper-v5, its diverged run scored as the task's lowest | ")
+
+
+def test_the_earlier_findings_are_judged_by_the_plans_rules(tmp_path: Path) -> None:
+    """experiments/earlier_findings.py on a report of hand-written runs (each seed's value at 50k and 100k) and a
+    study block by hand: each finding holds, does not, or is contradicted as the plan's last addendum says."""
+    script = Path(__file__).parents[1] / "experiments" / "earlier_findings.py"
+    spec = importlib.util.spec_from_file_location("earlier_findings", script)
+    assert spec is not None and spec.loader is not None
+    earlier = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(earlier)
+    root, k = tmp_path / "runs", 50_000
+    # (estimate at 50k, at 100k, entropy part at 100k) per seed; every realised return 100 at 50k and 200 at 100k
+    sac = {"Hopper-v5": [(110.0, 150.0, 5.0), (112.0, 160.0, 6.0), (114.0, 170.0, 7.0)],
+           "Walker2d-v5": [(130.0, 150.0, 5.0), (132.0, 200.0, 6.0), (134.0, 250.0, 7.0)]}  # fmt: skip
+    dpsac = {"Hopper-v5": [(60.0, 150.0, 5.0), (62.0, 160.0, 6.0), (64.0, 170.0, 7.0)],
+             "Walker2d-v5": [(130.0, 150.0, 50.0), (132.0, 200.0, 51.0), (134.0, 250.0, 52.0)]}  # fmt: skip
+    for label, tasks in (("sac", sac), ("dpsac", dpsac)):
+        for env, per_seed in tasks.items():
+            for seed, (e50, e100, h100) in enumerate(per_seed):
+                rows = [bias_row(e50, 100.0, 5.0), bias_row(e100, 200.0, h100)]
+                write_run(root, env, label, seed, [(k, 1.0), (2 * k, 2.0)], total=2 * k, bias=rows)
+    options = ReportOptions(reps=50, budgets=(k, 2 * k), compare=(("dpsac", "sac"),), figures=False)
+    at_steps = make_report(root, tmp_path / "at-steps", options)
+
+    def comparison(verdict: str, point: float) -> dict[str, Any]:
+        return {"verdict": verdict, "mean_difference": {"point": point, "low": point - 50, "high": point + 50}}
+
+    study = {"study": {"tasks": {
+        "Walker2d-v5": {"comparison": comparison("DP-SAC behind", -300.0), "lowest": comparison("DP-SAC ahead", 80)},
+        "Hopper-v5": {"comparison": comparison("no difference shown", 10.0)},
+    }}}  # fmt: skip
+    judged = {j["finding"]: (j["study"], j["judged"]) for j in earlier.judge_all(study, at_steps)}
+    assert judged["DP-SAC returns more than SAC on Walker2d-v5 at 100k"] == (
+        "SAC ahead, -300 [-350, -250]; "
+        "with its diverged run scored as the task's lowest: DP-SAC ahead, +80 [+30, +130]",
+        "contradicted; with its diverged run scored as the task's lowest: holds",
+    )
+    assert judged["no return difference on Hopper-v5 at 100k"] == ("no difference shown, +10 [-40, +60]", "holds")
+    assert judged["SAC's critics overestimate at 50k on Walker2d-v5"][1] == "holds"  # +30, +32, +34
+    assert judged["SAC's critics underestimate at 100k on Hopper-v5"][1] == "holds"  # -50, -40, -30
+    said, it = judged["SAC's critics underestimate at 100k on Walker2d-v5"]  # -50, 0, +50
+    assert said.startswith("+0.0 [") and said.endswith("(3 seeds)") and it == "does not hold"
+    said, it = judged["DP-SAC's bias is lower than SAC's at 50k on Hopper-v5"]
+    assert said.startswith("-50.0 [") and it == "holds"
+    said, it = judged["DP-SAC does not change the entropy part (Hopper-v5 and Walker2d-v5, 50k and 100k)"]
+    assert "Walker2d-v5 100k +45.0 [" in said and "Hopper-v5 50k +0.0 [+0.0, +0.0]" in said
+    assert it == "does not hold: a difference is shown on Walker2d-v5 at 100k"
+    page = earlier.markdown(earlier.judge_all(study, at_steps))
+    assert page.splitlines()[2].startswith("4 of the 7 earlier findings hold in the study: no return difference")
+    # a study summary without its verdicts is refused by name
+    with pytest.raises(earlier.ConfigError, match='has no "study" block'):
+        earlier.judge_all({}, at_steps)
