@@ -44,6 +44,9 @@ class Figures:
     def __init__(self, study: dict[str, Any], at_steps: dict[str, Any]) -> None:
         if "study" not in study:
             raise ConfigError('study summary is invalid: it has no "study" block (run experiments/study_report.py)')
+        missing = [k for k in ("groups", "bias_comparisons") if k not in at_steps]
+        if missing:
+            raise ConfigError(f"at_steps summary is invalid: it has no {missing} (make it with dpsac report)")
         self.tasks: dict[str, Any] = study["study"]["tasks"]
         self.at_steps = at_steps
 

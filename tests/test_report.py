@@ -827,3 +827,5 @@ def test_the_earlier_findings_are_judged_by_the_plans_rules(tmp_path: Path) -> N
     # a study summary without its verdicts is refused by name
     with pytest.raises(earlier.ConfigError, match='has no "study" block'):
         earlier.judge_all({}, at_steps)
+    with pytest.raises(earlier.ConfigError, match=r"at_steps summary is invalid: it has no \['bias_comparisons'\]"):
+        earlier.judge_all(study, {"groups": []})
