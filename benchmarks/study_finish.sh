@@ -3,7 +3,8 @@
 #   bash benchmarks/study_finish.sh
 # 1. the trained agents: each task's and label's median seed (the plan's addendum), and TD3's from the parity
 #    runs, into agents/ with docs/agents.md and each task's video of its DP-SAC agent; a policy lost with the
-#    machine that trained it is trained again under STUDY_ROOT/retrain and kept only if it matches its records;
+#    machine that trained it is trained again under STUDY_ROOT/retrain (on another kind of CPU its digits part
+#    from the record's: it is then kept as the seed trained again, with its own score, and the page says so);
 # 2. the study's page, docs/study/README.md, with those videos, and the verdicts' block of README.md;
 # 3. each seed's value at 50k and 100k (docs/study/at-steps), and by the plan's last addendum the earlier findings
 #    held against the study (docs/study/earlier.md).
@@ -23,7 +24,7 @@ diverged=$(grep -l '"state": "diverged"' docs/study/diverged/*/*/seed_*/status.j
 }
 export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
 "$PY" experiments/agents.py docs/study/runs docs/parity/runs:td3 --policies "$ROOT/runs" --retrain "$ROOT/retrain" \
-  --out agents --page docs/agents.md --videos docs/img/agents
+  --keep-unmatched --out agents --page docs/agents.md --videos docs/img/agents
 "$PY" experiments/study_report.py docs/study/runs --out docs/study --readme README.md
 .venv/bin/dpsac report docs/study/runs --out docs/study/at-steps --budgets 50000 100000 --compare dpsac:sac
 "$PY" experiments/earlier_findings.py

@@ -1,7 +1,7 @@
 """The project's trained agents: the median seed's final policy of each task and label of a study.
 
     python experiments/agents.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out agents]
-        [--page docs/agents.md] [--videos docs/img/agents] [--retrain DIR [--workers 2]]
+        [--page docs/agents.md] [--videos docs/img/agents] [--retrain DIR [--workers 2] [--keep-unmatched]]
 
 For each task and label of the records folders (each with all its labels, or FOLDER:LABEL for that one), the
 seeds are ranked by their evaluation at the budget (the mean return of the final policy's evaluation episodes,
@@ -16,7 +16,9 @@ under POLICIES is trained again into DIR from its config.json, stopped and resum
 sweep's events say where: a resume starts the episode in progress afresh, so it is part of the run's history),
 and kept only if every row of its eval.csv and progress.csv equals the record's but for the clocks: the agent is
 then the very policy the study scored. An unfinished retraining starts again from 0, since a stop of its own
-would add a resume the record does not have; a finished one in DIR is checked again and reused.
+would add a resume the record does not have; a finished one in DIR is checked again and reused. A retraining
+that parts from its record (another kind of CPU rounds otherwise) is refused, or with --keep-unmatched kept as the
+same seed's policy trained again, with its own last evaluation as its score and the step where it parts named.
 
 With --videos, each task's DP-SAC agent plays the first episode of its recorded evaluation into
 VIDEOS/<task>.webm, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
@@ -56,9 +58,9 @@ class Chosen(NamedTuple):
     n_seeds: int  # how many seeds it was picked from
 
 
-def final_score(run: RunData) -> tuple[int, float, float, list[float]]:
-    """The final evaluation: its step, mean and S.D. of the episode returns, and the returns."""
-    with open(run.path / "eval.csv", newline="") as f:
+def final_score(run_dir: Path) -> tuple[int, float, float, list[float]]:
+    """The final evaluation of the run in ``run_dir``: its step, mean and S.D. of the episode returns, the returns."""
+    with open(run_dir / "eval.csv", newline="") as f:
         last = list(csv.DictReader(f))[-1]
     returns = [float(x) for x in last["returns"].split()]
     return int(last["step"]), float(last["return_mean"]), float(last["return_std"]), returns
@@ -98,7 +100,7 @@ def check_same(record: Path, retrained: Path) -> None:
 
 
 def retrain(run_path: Path, records: Path, policies: Path) -> Path:
-    """Trains the recorded run again under ``policies``, with its stops; returns its directory, checked."""
+    """Trains the recorded run again under ``policies``, with its stops; returns its directory."""
     from dpsac import train  # JAX is imported here, in the worker, after the run's thread count is known
 
     saved = json.loads((run_path / "config.json").read_text())["config"]
@@ -109,7 +111,6 @@ def retrain(run_path: Path, records: Path, policies: Path) -> Path:
     for step in [*stops(records, name, cfg.checkpoint_every), cfg.total_steps]:
         train(dataclasses.replace(cfg, total_steps=step), resume=not overwrite, overwrite=overwrite, progress=False)
         overwrite = False
-    check_same(run_path, directory)
     return directory
 
 
@@ -128,54 +129,79 @@ def made_before(chosen: Chosen, out: Path) -> bool:
     return agent.get("records") == shown_path(str(chosen.run.path)) and same_config and has_policy(dest)
 
 
-def policy_source(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> tuple[Path | None, bool]:
-    """Where the chosen run's policy is, and whether it was trained again: under ``policies``; else the agent made
-    before from it in OUT (committed, its machine gone); else under ``retrained``; else nowhere (None)."""
+class Source(NamedTuple):
+    """Where a chosen run's policy is: ``path`` (None: nowhere), whether it was trained again, and where a
+    retraining parts from the record (None: it does not)."""
+
+    path: Path | None
+    retrained: bool = False
+    differs: str | None = None
+
+
+def policy_source(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> Source:
+    """Under ``policies``; else the agent made before from it in OUT (committed, its machine gone); else under
+    ``retrained``; else nowhere."""
     rel = chosen.run.path.relative_to(chosen.records)
     if has_policy(policies / rel):
-        return policies / rel, False
+        return Source(policies / rel)
     if made_before(chosen, out):
-        dest = out / chosen.run.env / chosen.run.label
-        return dest, bool(json.loads((dest / "agent.json").read_text()).get("retrained"))
+        agent = json.loads((out / chosen.run.env / chosen.run.label / "agent.json").read_text())
+        return Source(out / chosen.run.env / chosen.run.label, bool(agent.get("retrained")), agent.get("differs"))
     if retrained is not None and has_policy(retrained / rel):
-        return retrained / rel, True
-    return None, False
+        return Source(retrained / rel, True, first_difference(chosen.run.path, retrained / rel))
+    return Source(None)
 
 
-def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path, workers: int) -> None:
-    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is in none of the folders."""
+def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path, workers: int, keep: bool) -> None:
+    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is in none of the folders; one
+    that parts from its record is refused unless ``keep``."""
     missing = []
     for c in chosen:
         rel = c.run.path.relative_to(c.records)
-        source, _ = policy_source(c, policies, into, out)
-        if source == into / rel:
-            check_same(c.run.path, source)  # a retraining finished earlier: kept if it is still the record's
-        elif source is None:
+        if policy_source(c, policies, into, out).path is None:
             print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
             missing.append(c)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         futures = [pool.submit(retrain, c.run.path, c.records, into) for c in missing]
         for future in concurrent.futures.as_completed(futures):
-            print(f"retrained {future.result()}: its eval.csv and progress.csv are the record's", flush=True)
+            print(f"retrained {future.result()}", flush=True)
+    for c in chosen:
+        source = policy_source(c, policies, into, out)
+        if source.path != into / c.run.path.relative_to(c.records):
+            continue
+        if source.differs is None:
+            print(f"{source.path}: its eval.csv and progress.csv are the record's", flush=True)
+        elif keep:
+            print(f"{source.path}: kept, though {source.differs} from the record's (--keep-unmatched)", flush=True)
+        else:
+            check_same(c.run.path, source.path)  # refused, naming where they part
 
 
 def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> dict[str, Any]:
-    """Copies the run's policy (``policy_source``) into OUT with its config, and writes agent.json."""
+    """Copies the run's policy (``policy_source``) into OUT with its config, and writes agent.json: its score is
+    the run's last evaluation, or a retraining's own where it parts from the record."""
     run = chosen.run
     dest = out / run.env / run.label
-    source, was_retrained = policy_source(chosen, policies, retrained, out)
-    if source is None:
+    source = policy_source(chosen, policies, retrained, out)
+    if source.path is None:
         expected = policies / run.path.relative_to(chosen.records)
         lacking = ", ".join(n for n in POLICY_FILES if not (expected / n).exists())
         raise ConfigError(
             f"policies={str(policies)!r} is invalid: {str(expected)!r} lacks {lacking} (--retrain DIR trains it again)"
         )
+    if source.differs is None:
+        score = final_score(run.path)
+    elif source.path == dest:  # made before from a retraining that parts from the record: its own score, kept
+        agent = json.loads((dest / "agent.json").read_text())
+        score = agent["steps"], agent["return_mean"], agent["return_std"], agent["returns"]
+    else:
+        score = final_score(source.path)
     dest.mkdir(parents=True, exist_ok=True)
-    for name in POLICY_FILES if source != dest else ():
-        atomic_write_bytes(dest / name, (source / name).read_bytes())
+    for name in POLICY_FILES if source.path != dest else ():
+        atomic_write_bytes(dest / name, (source.path / name).read_bytes())
     atomic_write_bytes(dest / "config.json", (run.path / "config.json").read_bytes())
-    step, mean, std, returns = final_score(run)
+    step, mean, std, returns = score
     config = json.loads((run.path / "config.json").read_text())
     agent = {
         "task": run.env,
@@ -189,7 +215,8 @@ def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path
         "picked_from": chosen.n_seeds,
         "rule": RULE,
         "records": shown_path(str(run.path)),
-        "retrained": was_retrained,  # trained again, and its rows are the record's
+        "retrained": source.retrained,  # trained again
+        "differs": source.differs,  # where the retraining's rows part from the record's; None: they do not
         "git_commit": config.get("git_commit"),
     }
     atomic_write_bytes(dest / "agent.json", (json.dumps(agent, indent=2) + "\n").encode())
@@ -220,11 +247,24 @@ def page(agents: list[dict[str, Any]], out: Path) -> str:
         for a in agents
     )
     retrained = [a for a in agents if a.get("retrained")]
+    same = [a for a in retrained if not a.get("differs")]
     again = (
         f"{len(retrained)} of the {len(agents)} runs' policies were no longer on disk (a run's policy stays on the "
         "machine that trained it); each was trained again from its records' configuration, stopped and resumed "
-        "where the run was, and kept because every row of its `eval.csv` and `progress.csv` equals the record's "
-        "but for the clocks: it is the very policy the run ended with."
+        "where the run was."
+        + (
+            f" {len(same)} of them are the very policy the run ended with: every row of their `eval.csv` and "
+            "`progress.csv` equals the record's but for the clocks."
+            if same
+            else ""
+        )
+        + "".join(
+            f" {a['task']} {LABELS.get(a['label'], a['label'])} (seed {a['seed']}) is the same seed trained again on "
+            f"another machine, whose arithmetic rounds otherwise ({a['differs']}): its score is its own last "
+            f"evaluation, {a['return_mean']:.0f}, not the run's."
+            for a in retrained
+            if a.get("differs")
+        )
         if retrained
         else "Each is the policy its run ended with."
     )
@@ -296,13 +336,18 @@ def main() -> None:
     parser.add_argument("--videos", type=Path, help="write each task's DP-SAC agent's first episode here")
     parser.add_argument("--retrain", type=Path, metavar="DIR", help="retrain here the chosen runs lacking a policy")
     parser.add_argument("--workers", type=int, default=2, help="retrainings at a time, one core each (default: 2)")
+    parser.add_argument(
+        "--keep-unmatched",
+        action="store_true",
+        help="keep a retraining that parts from its record, scored by its own last evaluation (default: refuse it)",
+    )
     args = parser.parse_args()
     if args.workers < 1:
         parser.error(f"--workers={args.workers} is invalid: must be at least 1")
     try:
         chosen = pick(args.records)
         if args.retrain is not None:
-            retrain_missing(chosen, args.policies, args.retrain, args.out, args.workers)
+            retrain_missing(chosen, args.policies, args.retrain, args.out, args.workers, args.keep_unmatched)
         agents = [copy_agent(c, args.policies, args.retrain, args.out) for c in chosen]
     except ConfigError as e:
         raise SystemExit(f"agents: {e}") from e

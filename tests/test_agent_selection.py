@@ -119,6 +119,17 @@ def test_a_folder_with_a_label_gives_that_label_alone_and_a_label_in_two_folders
     again = agents(study, policies, out, tmp_path / "a.md", f"{parity}:td3")
     assert again.returncode == 0, again.stderr
     assert (out / "Hopper-v5" / "td3" / "policy.json").read_text() == "td3 6"
+    # one made before from a retraining that parts from its record keeps its own score, and the page says so
+    made = json.loads((out / "Hopper-v5" / "td3" / "agent.json").read_text())
+    own = {"steps": 100_000, "return_mean": 2.5, "return_std": 0.5, "returns": [2.0, 3.0]}
+    unmatched = {**made, **own, "retrained": True, "differs": "its eval.csv differs at step 5000 (return_mean)"}
+    (out / "Hopper-v5" / "td3" / "agent.json").write_text(json.dumps(unmatched))
+    again = agents(study, policies, out, tmp_path / "a.md", f"{parity}:td3")
+    assert again.returncode == 0, again.stderr
+    assert json.loads((out / "Hopper-v5" / "td3" / "agent.json").read_text()) == unmatched
+    text = (tmp_path / "a.md").read_text()
+    assert "Hopper-v5 TD3 (seed 6) is the same seed trained again" in text
+    assert "(its eval.csv differs at step 5000 (return_mean)): its score is its own last evaluation, 2, not" in text
     # but not once it no longer matches its run's record
     (out / "Hopper-v5" / "td3" / "config.json").write_text("{}")
     gone = agents(study, policies, out, tmp_path / "a.md", f"{parity}:td3")
@@ -191,3 +202,14 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     refused = agents_cli(records, policies, tmp_path / "agents2", tmp_path / "b.md", "--retrain", str(retrained))
     assert refused.returncode != 0 and not (tmp_path / "b.md").exists()
     assert f"its eval.csv differs at step {step} (return_mean)" in refused.stderr, refused.stderr
+    # or, asked to, kept as the seed trained again: scored by its own last evaluation, where it parts named
+    kept_anyway = agents_cli(
+        records, policies, tmp_path / "agents3", tmp_path / "c.md", "--retrain", str(retrained), "--keep-unmatched"
+    )
+    assert kept_anyway.returncode == 0, kept_anyway.stderr
+    agent = json.loads((tmp_path / "agents3" / "Hopper-v5" / "sac" / "agent.json").read_text())
+    last = (retrained / "Hopper-v5" / "sac" / "seed_0" / "eval.csv").read_text().splitlines()[-1].split(",")
+    assert agent["differs"] == f"its eval.csv differs at step {step} (return_mean)"
+    assert (agent["steps"], agent["return_mean"]) == (int(last[0]), float(last[1])), (agent, last)
+    said = f"its score is its own last evaluation, {float(last[1]):.0f}, not the run's"
+    assert said in (tmp_path / "c.md").read_text()
