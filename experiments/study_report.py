@@ -103,6 +103,39 @@ def runs_done(summary: dict[str, Any]) -> int:
     return sum(1 for r in summary["runs"] if r["state"] == "done" and r["step"] >= r["total_steps"])
 
 
+def listed(items: list[str]) -> str:
+    """ "A", "A and B", "A, B and C"."""
+    return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
+
+
+def plain(
+    primary: dict[str, dict[str, Any]], lowest: dict[str, dict[str, Any]] | None = None, figures: bool = True
+) -> str:
+    """The verdicts in a sentence, tasks grouped by verdict: "DP-SAC returns more than SAC on A (+40 [+10, +70]);
+    no difference is shown on B and C (...)", a task with a diverged run that reached no score given twice."""
+    words = {
+        "DP-SAC ahead": "DP-SAC returns more than SAC on {}",
+        "SAC ahead": "SAC returns more than DP-SAC on {}",
+        "no difference shown": "no difference is shown on {}",
+    }
+    grouped: dict[str, list[str]] = {}
+    for env in TASKS:
+        c, low = primary.get(env), (lowest or {}).get(env)
+        if c is None:
+            grouped.setdefault("not run yet", []).append(env)
+            continue
+        said = [interval(c["mean_difference"])] if figures else []
+        if low:
+            twice = f"{verdict(low)}, {interval(low['mean_difference'])}" if figures else verdict(low)
+            said.append(f"with its diverged run scored as the task's lowest: {twice}")
+        grouped.setdefault(verdict(c), []).append(f"{env} ({'; '.join(said)})" if said else env)
+    parts = [words[v].format(listed(grouped[v])) for v in words if v in grouped]
+    if "not run yet" in grouped:
+        parts.append(f"{listed(grouped['not run yet'])} not run yet")
+    text = "; ".join(parts)
+    return text[0].upper() + text[1:]
+
+
 def answer(
     primary: dict[str, dict[str, Any]],
     aggregate: dict[str, Any] | None,
@@ -111,29 +144,16 @@ def answer(
 ) -> str:
     """The first paragraph: the verdict on each task (twice where a diverged run reached no score: ``lowest``
     holds the comparison with it scored as the task's lowest), and across them."""
-    parts = []
-    for env in TASKS:
-        c, low = primary.get(env), (lowest or {}).get(env)
-        parts.append(
-            f"{env}: {verdict(c) if c else 'not run yet'}"
-            + (f" ({interval(c['mean_difference'])})" if c else "")
-            + (
-                f", and with its diverged run scored as the task's lowest, {verdict(low)} "
-                f"({interval(low['mean_difference'])})"
-                if low
-                else ""
-            )
-        )
     lead = (
-        "After 100,000 steps, with 10 seeds of each on every task, "
+        "After 100,000 steps, with 10 seeds of each on every task: "
         if complete
-        else "**The study is still running: these are the runs finished so far, and no verdict is final.** So far, "
+        else "**The study is still running: these are the runs finished so far, and no verdict is final.** So far: "
     )
     text = (
         lead
-        + "DP-SAC against SAC, by the plan's rule (the 95% interval of the difference of the means): "
-        + "; ".join(parts)
-        + "."
+        + plain(primary, lowest)
+        + ". Each figure is DP-SAC's mean return minus SAC's with its 95% interval; by the plan's rule, a task goes "
+        "to the one ahead only where that interval leaves out 0."
     )
     poi = next(
         (p for p in (aggregate or {}).get("probability_of_improvement", []) if p["x"] == "dpsac" and p["y"] == "sac"),
@@ -187,11 +207,19 @@ def ratio(c: dict[str, Any]) -> str:
     return "-" if c["iqm_ratio"] is None else f"{c['iqm_ratio']:.2f} [{r['low']:.2f}, {r['high']:.2f}]"
 
 
-def readme_block(primary: dict[str, dict[str, Any]], done: int, complete: bool) -> list[str]:
-    """The landing page's table: each task's means, the difference with its interval, and the verdict."""
+def readme_block(
+    primary: dict[str, dict[str, Any]], done: int, complete: bool, lowest: dict[str, dict[str, Any]] | None = None
+) -> list[str]:
+    """The landing page's verdicts in a sentence, then its table: each task's means, the difference with its
+    interval, and the verdict."""
     lines = [
-        ("After 100,000 steps" if complete else f"So far ({done} of {2 * SEEDS * len(TASKS)} runs done)")
-        + ", DP-SAC against SAC, each seed scored by its mean evaluation return over (75k, 100k]:",
+        (
+            "After 100,000 steps, with 10 seeds of each"
+            if complete
+            else f"So far ({done} of {2 * SEEDS * len(TASKS)} runs done, no verdict final)"
+        )
+        + f": {plain(primary, lowest, figures=False)}. Each seed's score is its mean evaluation return over "
+        "(75k, 100k]:",
         "",
         "| task | SAC, mean ± S.D. (n) | DP-SAC, mean ± S.D. (n) | DP-SAC − SAC [95% CI] | verdict |",
         "|---|---|---|---|---|",
@@ -437,7 +465,7 @@ def page(
         "",
     ]
     write_verdicts(out / "summary.json", primary, div.lowest, complete)
-    return "\n".join(lines), readme_block(primary, done, complete)
+    return "\n".join(lines), readme_block(primary, done, complete, div.lowest)
 
 
 def write_verdicts(

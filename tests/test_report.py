@@ -666,15 +666,17 @@ def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Pat
     )
     assert done.returncode == 0, done.stderr
     table = landing.read_text().split(start)[1].split(end)[0]
-    assert table.startswith("\nSo far (12 of 80 runs done), DP-SAC against SAC") and "older" not in table
+    said = "\nSo far (12 of 80 runs done, no verdict final): DP-SAC returns more than SAC on Hopper-v5; no difference"
+    assert table.startswith(said) and "older" not in table
     assert "| Hopper-v5 | 110 ± 10 (3) | 510 ± 10 (3) | +400 [" in table and "| Ant-v5 | not run yet | | | |" in table
     assert landing.read_text().startswith("# dpsac\n\n") and landing.read_text().endswith(f"{end}\n\nThe rest.\n")
     assert '<video src="../img/agents/Hopper-v5.webm" title="Hopper-v5"' in (out / "README.md").read_text()
     page = (out / "README.md").read_text()
     first = page.split("\n\n")[1]
     assert first.startswith("**The study is still running")
-    assert "Hopper-v5: DP-SAC ahead (+400 [" in first and "Walker2d-v5: no difference shown" in first
-    assert "Ant-v5: not run yet" in first and "HalfCheetah-v5: not run yet" in first
+    assert "So far: DP-SAC returns more than SAC on Hopper-v5 (+400 [" in first
+    assert "; no difference is shown on Walker2d-v5 (" in first
+    assert "; Ant-v5 and HalfCheetah-v5 not run yet. Each figure is DP-SAC's mean return minus SAC's" in first
     assert "| Hopper-v5 | 110 ± 10 (3) | 510 ± 10 (3) | +400 [" in page and "| Ant-v5 | not run yet |" in page
     assert "12 of 80 runs done" in page and page.endswith("## Earlier findings\n\nBy hand.\n")
     assert "reported as the plan says and deciding nothing: Hopper-v5 0." in page
@@ -731,7 +733,14 @@ def test_the_study_page_words_each_verdict_as_its_plan_does() -> None:
     c = {"verdict": "DP-SAC behind", "mean_difference": {"point": -50.0, "low": -90.0, "high": -10.0}}
     poi = {"probability_of_improvement": [{"x": "dpsac", "y": "sac", "p": 0.3, "ci95": [0.2, 0.45]}]}
     first = study.answer({"Ant-v5": c}, poi, True)
-    assert "Ant-v5: SAC ahead (-50 [-90, -10])" in first and "is 0.30 [0.20, 0.45] (SAC ahead)." in first
+    assert first.startswith(
+        "After 100,000 steps, with 10 seeds of each on every task: SAC returns more than DP-SAC on "
+    )
+    assert (
+        "on Ant-v5 (-50 [-90, -10]); HalfCheetah-v5, Hopper-v5 and Walker2d-v5 not run yet." in first
+        and "is 0.30 [0.20, 0.45] (SAC ahead)." in first
+    )
+    assert study.listed(["A", "B", "C"]) == "A, B and C" and study.listed(["A"]) == "A"
 
 
 def test_the_study_scores_a_diverged_run_by_its_plans_rule(tmp_path: Path) -> None:
@@ -772,7 +781,8 @@ def test_the_study_scores_a_diverged_run_by_its_plans_rule(tmp_path: Path) -> No
     assert low["a_stat"]["n"] == 4 and low["a_stat"]["mean"] == pytest.approx((1550.0 + 60.0) / 4)
     assert low["b_stat"] == counted["b_stat"]
     first = study.answer(div.comparisons, None, True, div.lowest)
-    assert "Hopper-v5: DP-SAC ahead (" in first and ", and with its diverged run scored as the task's lowest, " in first
+    assert "DP-SAC returns more than SAC on Hopper-v5 (+" in first
+    assert "; with its diverged run scored as the task's lowest: " in first
     rows = [line for line in study.table(div.comparisons, {}, div.lowest) if line.startswith("| Hopper-v5")]
     assert len(rows) == 2 and rows[1].startswith("| Hopper-v5, its diverged run scored as the task's lowest | ")
 
