@@ -104,7 +104,7 @@ def runs_done(summary: dict[str, Any]) -> int:
 
 
 def listed(items: list[str]) -> str:
-    """ "A", "A and B", "A, B and C"."""
+    """Names joined as prose: "A", "A and B", "A, B and C"."""
     return items[0] if len(items) == 1 else ", ".join(items[:-1]) + " and " + items[-1]
 
 
