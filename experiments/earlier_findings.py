@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from dpsac.config import ConfigError
+from dpsac.report.compare import leader, signed_interval
 from dpsac.runs import atomic_write_bytes
 
 STUDY = Path("docs/study/summary.json")
@@ -26,16 +27,6 @@ AT_STEPS = Path("docs/study/at-steps/summary.json")
 OUT = Path("docs/study/earlier.md")
 HOLDS = "holds"
 Judged = tuple[str, str]  # (the study's figure, what it says of the finding)
-
-
-def words(verdict: str) -> str:
-    """The plan's words for a verdict: "DP-SAC behind" is "SAC ahead"."""
-    return "SAC ahead" if verdict == "DP-SAC behind" else verdict
-
-
-def ci(d: dict[str, float], digits: int = 1) -> str:
-    """A difference as summary.json holds it (point, low, high): the point and its 95% interval."""
-    return f"{d['point']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]"
 
 
 class Figures:
@@ -81,8 +72,8 @@ def by_verdict(env: str, rule: Callable[[str], str]) -> Callable[[Figures], Judg
         readings = f.verdicts(env)
         if not readings:
             return "not run", "not judged: the study has no comparison on this task"
-        figure = "; ".join(f"{why}{words(c['verdict'])}, {ci(c['mean_difference'], 0)}" for why, c in readings)
-        said = [rule(words(c["verdict"])) for _, c in readings]
+        figure = "; ".join(f"{why}{leader(c)}, {signed_interval(c['mean_difference'])}" for why, c in readings)
+        said = [rule(leader(c)) for _, c in readings]
         return figure, said[0] if len(set(said)) == 1 else f"{said[0]}; {readings[1][0]}{said[1]}"
 
     return judge
@@ -113,7 +104,7 @@ def lower_bias(env: str, step: int) -> Callable[[Figures], Judged]:
         d = f.difference(env, step, "bias")
         if d is None:
             return "-", "not judged: too few seeds with the diagnostic"
-        return ci(d), HOLDS if d["high"] < 0 else "does not hold"
+        return signed_interval(d, 1), HOLDS if d["high"] < 0 else "does not hold"
 
     return judge
 
@@ -123,7 +114,7 @@ def same_entropy(cells: tuple[tuple[str, int], ...]) -> Callable[[Figures], Judg
         found = [(env, step, f.difference(env, step, "bias_entropy")) for env, step in cells]
         if any(d is None for _, _, d in found):
             return "-", "not judged: too few seeds with the diagnostic"
-        figure = "; ".join(f"{env} {step // 1000}k {ci(d)}" for env, step, d in found if d)
+        figure = "; ".join(f"{env} {step // 1000}k {signed_interval(d, 1)}" for env, step, d in found if d)
         apart = [f"{env} at {step // 1000}k" for env, step, d in found if d and not d["low"] <= 0 <= d["high"]]
         return figure, HOLDS if not apart else "does not hold: a difference is shown on " + ", ".join(apart)
 

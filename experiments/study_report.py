@@ -30,7 +30,7 @@ import numpy as np
 
 from dpsac.config import Config, ConfigError
 from dpsac.report import ReportOptions, make_report
-from dpsac.report.compare import compare_values
+from dpsac.report.compare import compare_values, leader, signed_interval
 from dpsac.report.history import fresh_starts, stops
 from dpsac.report.load import RunData, load_runs
 from dpsac.report.same import first_difference
@@ -90,15 +90,6 @@ def fmt(stat: dict[str, Any]) -> str:
     )
 
 
-def interval(d: dict[str, Any], digits: int = 0) -> str:
-    return f"{d['point']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]"
-
-
-def verdict(c: dict[str, Any]) -> str:
-    """The plan's words for a comparison's verdict: "DP-SAC behind" is "SAC ahead"."""
-    return "SAC ahead" if c["verdict"] == "DP-SAC behind" else str(c["verdict"])
-
-
 def runs_done(summary: dict[str, Any]) -> int:
     return sum(1 for r in summary["runs"] if r["state"] == "done" and r["step"] >= r["total_steps"])
 
@@ -124,11 +115,11 @@ def plain(
         if c is None:
             grouped.setdefault("not run yet", []).append(env)
             continue
-        said = [interval(c["mean_difference"])] if figures else []
+        said = [signed_interval(c["mean_difference"])] if figures else []
         if low:
-            twice = f"{verdict(low)}, {interval(low['mean_difference'])}" if figures else verdict(low)
+            twice = f"{leader(low)}, {signed_interval(low['mean_difference'])}" if figures else leader(low)
             said.append(f"with its diverged run scored as the task's lowest: {twice}")
-        grouped.setdefault(verdict(c), []).append(f"{env} ({'; '.join(said)})" if said else env)
+        grouped.setdefault(leader(c), []).append(f"{env} ({'; '.join(said)})" if said else env)
     parts = [words[v].format(listed(grouped[v])) for v in words if v in grouped]
     if "not run yet" in grouped:
         parts.append(f"{listed(grouped['not run yet'])} not run yet")
@@ -189,14 +180,14 @@ def table(
             lines.append(f"| {env} | not run yet | | | | | | {t} | {paper} |")
             continue
         lines.append(
-            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {ratio(c)} | "
-            f"{verdict(c)} | {interval(s['mean_difference']) if s else '-'} | {t} | {paper} |"
+            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {signed_interval(c['mean_difference'])} "
+            f"| {ratio(c)} | {leader(c)} | {signed_interval(s['mean_difference']) if s else '-'} | {t} | {paper} |"
         )
         low = (lowest or {}).get(env)
         if low is not None:
             lines.append(
                 f"| {env}, its diverged run scored as the task's lowest | {fmt(low['b_stat'])} | "
-                f"{fmt(low['a_stat'])} | {interval(low['mean_difference'])} | {ratio(low)} | {verdict(low)} | "
+                f"{fmt(low['a_stat'])} | {signed_interval(low['mean_difference'])} | {ratio(low)} | {leader(low)} | "
                 "| | | |"
             )
     return lines
@@ -227,7 +218,8 @@ def readme_block(
     for env in TASKS:
         c = primary.get(env)
         lines.append(
-            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {interval(c['mean_difference'])} | {verdict(c)} |"
+            f"| {env} | {fmt(c['b_stat'])} | {fmt(c['a_stat'])} | {signed_interval(c['mean_difference'])} "
+            f"| {leader(c)} |"
             if c
             else f"| {env} | not run yet | | | |"
         )
@@ -477,7 +469,7 @@ def write_verdicts(
     data["study"] = {
         "complete": complete,
         "tasks": {
-            env: {"verdict": verdict(c), "comparison": c, **({"lowest": lowest[env]} if env in lowest else {})}
+            env: {"verdict": leader(c), "comparison": c, **({"lowest": lowest[env]} if env in lowest else {})}
             for env, c in sorted(primary.items())
         },
     }

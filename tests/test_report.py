@@ -16,7 +16,7 @@ import pytest
 
 from dpsac.cli import main
 from dpsac.report import ReportOptions, make_report
-from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutation_p
+from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutation_p, leader, signed_interval
 from dpsac.report.load import load_runs
 from dpsac.report.stats import make_groups
 
@@ -727,10 +727,14 @@ def test_the_study_page_words_each_verdict_as_its_plan_does() -> None:
     assert spec is not None and spec.loader is not None
     study = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(study)
-    assert study.verdict({"verdict": "DP-SAC behind"}) == "SAC ahead"
-    assert study.verdict({"verdict": "DP-SAC ahead"}) == "DP-SAC ahead"
-    assert study.verdict({"verdict": "no difference shown"}) == "no difference shown"
-    c = {"verdict": "DP-SAC behind", "mean_difference": {"point": -50.0, "low": -90.0, "high": -10.0}}
+    pair = {"a": "dpsac", "b": "sac"}
+    assert leader({**pair, "verdict": "DP-SAC behind"}) == "SAC ahead"
+    assert leader({**pair, "verdict": "DP-SAC ahead"}) == "DP-SAC ahead"
+    assert leader({**pair, "verdict": "no difference shown"}) == "no difference shown"
+    assert leader({"a": "td3", "b": "sb3-td3", "verdict": "TD3 behind"}) == "SB3 TD3 ahead"
+    assert signed_interval({"point": -50.0, "low": -90.0, "high": 10.0}) == "-50 [-90, +10]"
+    assert signed_interval({"point": 0.04, "low": -1.0, "high": 2.0}, 1) == "+0.0 [-1.0, +2.0]"
+    c = {**pair, "verdict": "DP-SAC behind", "mean_difference": {"point": -50.0, "low": -90.0, "high": -10.0}}
     poi = {"probability_of_improvement": [{"x": "dpsac", "y": "sac", "p": 0.3, "ci95": [0.2, 0.45]}]}
     first = study.answer({"Ant-v5": c}, poi, True)
     assert first.startswith(
@@ -810,7 +814,12 @@ def test_the_earlier_findings_are_judged_by_the_plans_rules(tmp_path: Path) -> N
     at_steps = make_report(root, tmp_path / "at-steps", options)
 
     def comparison(verdict: str, point: float) -> dict[str, Any]:
-        return {"verdict": verdict, "mean_difference": {"point": point, "low": point - 50, "high": point + 50}}
+        return {
+            "a": "dpsac",
+            "b": "sac",
+            "verdict": verdict,
+            "mean_difference": {"point": point, "low": point - 50, "high": point + 50},
+        }
 
     study = {"study": {"tasks": {
         "Walker2d-v5": {"comparison": comparison("DP-SAC behind", -300.0), "lowest": comparison("DP-SAC ahead", 80)},

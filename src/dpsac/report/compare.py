@@ -264,6 +264,16 @@ def _ci(t: tuple[float, float, float]) -> str:
     return f"{t[0]:.0f} [{t[1]:.0f}, {t[2]:.0f}]"
 
 
+def leader(c: Mapping[str, Any]) -> str:
+    """A comparison's verdict as summary.json holds it, worded by the label ahead: "A behind" reads "B ahead"."""
+    return f"{display(c['b'])} ahead" if c["verdict"] == f"{display(c['a'])} behind" else str(c["verdict"])
+
+
+def signed_interval(d: Mapping[str, float], digits: int = 0) -> str:
+    """A difference as summary.json holds it (point, low, high), signed: "+40 [+10, +70]"."""
+    return f"{d['point']:+.{digits}f} [{d['low']:+.{digits}f}, {d['high']:+.{digits}f}]"
+
+
 def ratio(c: Comparison) -> str:
     """The IQM ratio with its interval, as compare.md and experiments/parity_pool.py print it."""
     return f"{c.iqm_ratio:.2f} [{c.iqm_ratio_ci[0]:.2f}, {c.iqm_ratio_ci[1]:.2f}]"
