@@ -253,6 +253,21 @@ def test_iqm_ratio_interval_is_the_ratio_of_the_resampled_iqms() -> None:
     assert c.to_dict()["iqm_ratio_ci"] == {"low": c.iqm_ratio_ci[0], "high": c.iqm_ratio_ci[1]}
 
 
+def test_iqm_ratio_interval_is_unbounded_not_nan_where_resamples_of_b_have_an_iqm_of_0() -> None:
+    """B's seeds mostly 0: many resamples have IQM(B*) = 0, so IQM(A*) / IQM(B*) is inf in more than 2.5% of
+    them; the interval's upper end is then inf (no bound shown), where interpolating between two infs gave nan."""
+    xa, xb = np.array([100.0, 110.0, 120.0, 130.0]), np.array([0.0, 0.0, 0.0, 400.0])
+    c = compare_values("Hopper-v5", "a", "b", 100_000, (100_000, xa), (100_000, xb), 200, 0)
+    rng = np.random.default_rng(0)
+    ra, rb = xa[rng.integers(0, 4, size=(200, 4))], xb[rng.integers(0, 4, size=(200, 4))]
+    with np.errstate(divide="ignore"):
+        ratios = iqm(ra) / iqm(rb)
+    assert np.isinf(ratios).mean() > 0.025 and not np.isnan(ratios).any()  # the case this test is for
+    low, high = c.iqm_ratio_ci
+    assert high == math.inf and low == pytest.approx(np.quantile(ratios, 0.025))
+    assert c.diff[1] < c.diff[2]  # the difference of the means is untouched: finite resamples
+
+
 RNG = np.random.default_rng(0)
 
 

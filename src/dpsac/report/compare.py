@@ -136,8 +136,13 @@ class Comparison:
 
 def _interval(samples: np.ndarray) -> tuple[float, float]:
     alpha = (1.0 - LEVEL) / 2.0
-    lo, hi = np.quantile(samples, [alpha, 1.0 - alpha])
-    return float(lo), float(hi)
+    levels = [alpha, 1.0 - alpha]
+    with np.errstate(invalid="ignore"):  # inf - inf, when interpolating between two infinite resamples
+        bounds = np.quantile(samples, levels)
+    if np.isinf(samples).any() and not np.isnan(samples).any():
+        # such a bound is nan: it is the nearest resample instead
+        bounds = np.where(np.isnan(bounds), np.quantile(samples, levels, method="nearest"), bounds)
+    return float(bounds[0]), float(bounds[1])
 
 
 def resample(x: np.ndarray, reps: int, rng: np.random.Generator) -> np.ndarray:
