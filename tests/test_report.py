@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import os
 import re
 import subprocess
 import sys
@@ -187,6 +188,28 @@ def test_report_bad_input_is_one_line(tmp_path: Path, capsys: pytest.CaptureFixt
     (tmp_path / "empty").mkdir()
     assert main(["report", str(tmp_path / "empty"), "--out", str(out)]) == 2
     assert "holds no run directories" in capsys.readouterr().err
+
+
+def test_a_report_stopped_while_writing_leaves_the_last_whole_files(
+    runs_dir: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Each file of a report is written beside itself and renamed over: a report stopped between the two (here,
+    the rename fails) leaves the previous report's file whole, never half a summary.json or a blank figure."""
+    out = tmp_path / "report"
+    options = ReportOptions(reps=20, budgets=(2000,))
+    make_report(runs_dir, out, options)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"summary.json", "table.md", "curves.png", "curves.pdf"} <= set(before)
+
+    def stopped(src: object, dst: object) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(os, "replace", stopped)
+    with pytest.raises(KeyboardInterrupt):
+        make_report(runs_dir, out, ReportOptions(reps=30, budgets=(1000, 2000)))
+    monkeypatch.undo()
+    assert {p.name: p.read_bytes() for p in out.iterdir() if not p.name.startswith(".")} == before
+    json.loads((out / "summary.json").read_text())  # whole
 
 
 def test_compare_pairs_by_hand(tmp_path: Path) -> None:

@@ -43,8 +43,14 @@ from dpsac.report.figures import colours, plot_aggregate, plot_curves
 from dpsac.report.load import RunData, load_runs, read_provenance
 from dpsac.report.stats import Group, bootstrap_band, display, make_groups, missing_seed_notes
 from dpsac.report.tables import aggregate_markdown, latex, markdown, table_sections
+from dpsac.runs.files import atomic_write_bytes
 
 DEFAULT_BUDGETS = (100_000, 300_000, 1_000_000)
+
+
+def write_text(path: Path, text: str) -> None:
+    """A report's file, whole or not there: a report stopped while writing leaves no half table for a reader."""
+    atomic_write_bytes(path, text.encode())
 
 
 @dataclass(frozen=True)
@@ -252,14 +258,15 @@ def _write_bias(
     if not bgroups:
         return {}, []
     biases = {(bg.env, bg.label): bias_summary(bg, options.budgets, options.reps, options.seed) for bg in bgroups}
-    (out / "bias.md").write_text(
+    write_text(
+        out / "bias.md",
         bias_markdown(
             [(bg, biases[(bg.env, bg.label)]) for bg in bgroups],
             notes,
             header,
             comparisons if options.compare else None,
             options.compare_window,
-        )
+        ),
     )
     figures = plot_bias(bgroups, out / "bias", colours(labels)) if options.figures else []
     return biases, ["bias.md", *(p.name for p in figures)]
@@ -314,9 +321,9 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     bgroups, bias_notes = bias_groups(groups)
     sections += bias_sections(bgroups, labels, sorted({g.env for g in groups}), options.budgets)
     notes += bias_notes
-    (out / "table.md").write_text(markdown(labels, sections, header, notes))
-    (out / "table.tex").write_text(latex(labels, sections))
-    (out / "aggregate.md").write_text(aggregate_markdown(agg, agg_notes, header))
+    write_text(out / "table.md", markdown(labels, sections, header, notes))
+    write_text(out / "table.tex", latex(labels, sections))
+    write_text(out / "aggregate.md", aggregate_markdown(agg, agg_notes, header))
     files += ["table.md", "table.tex", "aggregate.md"]
     bias_comparisons, bias_compare_notes = bias_compare(
         bgroups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
@@ -329,7 +336,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
         groups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
     )
     if options.compare:
-        (out / "compare.md").write_text(compare_markdown(comparisons, compare_notes, header, options.compare_window))
+        write_text(out / "compare.md", compare_markdown(comparisons, compare_notes, header, options.compare_window))
         files.append("compare.md")
     if agg is not None and options.figures:
         files += [p.name for p in plot_aggregate(agg, out / "aggregate")]
@@ -358,7 +365,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             "files": [*files, "summary.json"],
         }
     )
-    (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
     return summary
 
 

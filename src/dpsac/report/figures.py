@@ -6,6 +6,7 @@ directly: no pyplot, so no global figure state and no display needed.
 
 from __future__ import annotations
 
+import io
 import math
 from collections.abc import Sequence
 from pathlib import Path
@@ -15,6 +16,7 @@ import numpy as np
 
 from dpsac.report.aggregate import METRICS, Aggregate
 from dpsac.report.stats import Group, display, fmt_steps
+from dpsac.runs.files import atomic_write_bytes
 
 # The paper's Figure 4: SAC blue, TD3 green, DP-SAC purple (matplotlib's tab10 shades of those)
 PAPER_COLOURS = {"sac": "#1f77b4", "td3": "#2ca02c", "dpsac": "#9467bd"}
@@ -36,8 +38,10 @@ def _figure(**kwargs: Any) -> Any:
 def _save(fig: Any, stem: Path) -> list[Path]:
     paths = [stem.with_suffix(".png"), stem.with_suffix(".pdf")]
     # the constrained layout already fits the figure: a tight bounding box would lay it out a second time
-    fig.savefig(paths[0], dpi=150)
-    fig.savefig(paths[1])
+    for path, dpi in zip(paths, (150, "figure"), strict=True):
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=path.suffix[1:], dpi=dpi)
+        atomic_write_bytes(path, buffer.getvalue())  # whole or not there, as the report's tables
     return paths
 
 
