@@ -8,6 +8,8 @@
 # 2. the study's page, docs/study/README.md, with those videos, and the verdicts' block of README.md;
 # 3. each seed's value at 50k and 100k (docs/study/at-steps), and by the plan's last addendum the earlier findings
 #    held against the study (docs/study/earlier.md).
+# Stopped part-way (a session's end), `git add agents && git commit` keeps the agents made so far, retrained ones
+# included, and running this again goes on from them.
 # What stays to be written by hand: the page's part after its marker line (what the earlier findings' table says,
 # in words, with a link to it), and the README's animation.
 set -euo pipefail

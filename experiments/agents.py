@@ -19,6 +19,8 @@ then the very policy the study scored. An unfinished retraining starts again fro
 would add a resume the record does not have; a finished one in DIR is checked again and reused. A retraining
 that parts from its record (another kind of CPU rounds otherwise) is refused, or with --keep-unmatched kept as the
 same seed's policy trained again, with its own last evaluation as its score and the step where it parts named.
+Each agent trained again is made in OUT as soon as its retraining ends: stopped part-way, the call keeps those
+made, and a later one (on another machine too, once OUT is committed) goes on from them.
 
 With --videos, each task's DP-SAC agent plays the first episode of its recorded evaluation into
 VIDEOS/<task>.webm, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
@@ -153,29 +155,37 @@ def policy_source(chosen: Chosen, policies: Path, retrained: Path | None, out: P
 
 
 def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path, workers: int, keep: bool) -> None:
-    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is in none of the folders; one
-    that parts from its record is refused unless ``keep``."""
+    """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is in none of the folders, and
+    makes its agent in ``out`` as soon as it is trained, so that a stop part-way keeps those made (a later call
+    finds them there); one that parts from its record is refused unless ``keep``."""
     missing = []
     for c in chosen:
         rel = c.run.path.relative_to(c.records)
         if policy_source(c, policies, into, out).path is None:
             print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
             missing.append(c)
+    for c in chosen:  # a retraining finished by an earlier call, checked again
+        if c not in missing and policy_source(c, policies, into, out).path == into / c.run.path.relative_to(c.records):
+            accept(c, policies, into, out, keep)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
-        futures = [pool.submit(retrain, c.run.path, c.records, into) for c in missing]
+        futures = {pool.submit(retrain, c.run.path, c.records, into): c for c in missing}
         for future in concurrent.futures.as_completed(futures):
             print(f"retrained {future.result()}", flush=True)
-    for c in chosen:
-        source = policy_source(c, policies, into, out)
-        if source.path != into / c.run.path.relative_to(c.records):
-            continue
-        if source.differs is None:
-            print(f"{source.path}: its eval.csv and progress.csv are the record's", flush=True)
-        elif keep:
-            print(f"{source.path}: kept, though {source.differs} from the record's (--keep-unmatched)", flush=True)
-        else:
-            check_same(c.run.path, source.path)  # refused, naming where they part
+            accept(futures[future], policies, into, out, keep)
+
+
+def accept(chosen: Chosen, policies: Path, into: Path, out: Path, keep: bool) -> None:
+    """The retraining of ``chosen`` in ``into`` made its agent in ``out``, if it is the record's run or ``keep``."""
+    source = policy_source(chosen, policies, into, out)
+    if source.differs is None:
+        print(f"{source.path}: its eval.csv and progress.csv are the record's", flush=True)
+    elif keep:
+        print(f"{source.path}: kept, though {source.differs} from the record's (--keep-unmatched)", flush=True)
+    else:
+        check_same(chosen.run.path, into / chosen.run.path.relative_to(chosen.records))  # refused, naming where
+    agent = copy_agent(chosen, policies, into, out)
+    print(f"made {out / agent['task'] / agent['label']}", flush=True)
 
 
 def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path) -> dict[str, Any]:

@@ -186,13 +186,27 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
         shutil.copy(run / name, kept / name)
     (records / "_sweep").mkdir()
     shutil.copy(out / "_sweep" / "events.jsonl", records / "_sweep" / "events.jsonl")
-    done = agents_cli(records, policies, tmp_path / "agents", tmp_path / "a.md", "--retrain", str(retrained))
-    assert done.returncode == 0, done.stderr
+    # beside it a second record whose retraining, queued after the first (one worker), fails at once: stopped
+    # part-way, the call has made the first agent already
+    broken = records / "Hopper-v5" / "zz" / "seed_0"
+    shutil.copytree(kept, broken)
+    saved = json.loads((broken / "config.json").read_text())
+    saved["config"]["tau"] = 5.0
+    (broken / "config.json").write_text(json.dumps(saved))
+    agents = tmp_path / "agents"
+    part = agents_cli(records, policies, agents, tmp_path / "a.md", "--retrain", str(retrained), "--workers", "1")
+    assert part.returncode != 0 and "tau=5.0 is invalid" in part.stderr, part.stderr
     said = f"retraining Hopper-v5/sac/seed_0 into {retrained}: its policy is not under {policies}"
-    assert done.stdout.splitlines()[0] == said
+    assert part.stdout.splitlines()[0] == said and f"made {agents / 'Hopper-v5' / 'sac'}" in part.stdout
     for name in ("policy.safetensors", "policy.json"):
-        assert (tmp_path / "agents" / "Hopper-v5" / "sac" / name).read_bytes() == (run / name).read_bytes(), name
-    assert json.loads((tmp_path / "agents" / "Hopper-v5" / "sac" / "agent.json").read_text())["retrained"] is True
+        assert (agents / "Hopper-v5" / "sac" / name).read_bytes() == (run / name).read_bytes(), name
+    assert json.loads((agents / "Hopper-v5" / "sac" / "agent.json").read_text())["retrained"] is True
+    # a later call with the agents kept (committed) and nothing retrained left (a new machine) goes on from them
+    shutil.rmtree(broken.parent)
+    done = agents_cli(records, policies, agents, tmp_path / "a.md", "--retrain", str(tmp_path / "elsewhere"))
+    assert done.returncode == 0, done.stderr
+    assert "retraining" not in done.stdout and not (tmp_path / "elsewhere").exists(), done.stdout
+    assert json.loads((agents / "Hopper-v5" / "sac" / "agent.json").read_text())["retrained"] is True
     assert "1 of the 1 runs' policies were no longer on disk" in (tmp_path / "a.md").read_text()
     # a record that is not what the retraining gives: the agent is refused, with the step where they part
     rows = (kept / "eval.csv").read_text().splitlines()
