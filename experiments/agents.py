@@ -161,11 +161,11 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
     missing = []
     for c in chosen:
         rel = c.run.path.relative_to(c.records)
-        if policy_source(c, policies, into, out).path is None:
+        found = policy_source(c, policies, into, out).path
+        if found is None:
             print(f"retraining {rel} into {into}: its policy is not under {policies}", flush=True)
             missing.append(c)
-    for c in chosen:  # a retraining finished by an earlier call, checked again
-        if c not in missing and policy_source(c, policies, into, out).path == into / c.run.path.relative_to(c.records):
+        elif found == into / rel:  # a retraining finished by an earlier call, checked again
             accept(c, policies, into, out, keep)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
@@ -176,7 +176,7 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
 
 
 def accept(chosen: Chosen, policies: Path, into: Path, out: Path, keep: bool) -> None:
-    """The retraining of ``chosen`` in ``into`` made its agent in ``out``, if it is the record's run or ``keep``."""
+    """Makes in ``out`` the agent of ``chosen`` retrained in ``into``: if it is the record's run, or ``keep``."""
     source = policy_source(chosen, policies, into, out)
     if source.differs is None:
         print(f"{source.path}: its eval.csv and progress.csv are the record's", flush=True)
