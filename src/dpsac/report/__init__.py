@@ -18,7 +18,6 @@ Unfinished, missing or unequal runs are never averaged silently: each is listed 
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -43,14 +42,9 @@ from dpsac.report.figures import colours, plot_aggregate, plot_curves
 from dpsac.report.load import RunData, load_runs, read_provenance
 from dpsac.report.stats import Group, bootstrap_band, display, make_groups, missing_seed_notes
 from dpsac.report.tables import aggregate_markdown, latex, markdown, table_sections
-from dpsac.runs.files import atomic_write_bytes
+from dpsac.runs.files import atomic_write_json, atomic_write_text
 
 DEFAULT_BUDGETS = (100_000, 300_000, 1_000_000)
-
-
-def write_text(path: Path, text: str) -> None:
-    """A report's file, whole or not there: a report stopped while writing leaves no half table for a reader."""
-    atomic_write_bytes(path, text.encode())
 
 
 @dataclass(frozen=True)
@@ -258,7 +252,7 @@ def _write_bias(
     if not bgroups:
         return {}, []
     biases = {(bg.env, bg.label): bias_summary(bg, options.budgets, options.reps, options.seed) for bg in bgroups}
-    write_text(
+    atomic_write_text(
         out / "bias.md",
         bias_markdown(
             [(bg, biases[(bg.env, bg.label)]) for bg in bgroups],
@@ -321,9 +315,9 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
     bgroups, bias_notes = bias_groups(groups)
     sections += bias_sections(bgroups, labels, sorted({g.env for g in groups}), options.budgets)
     notes += bias_notes
-    write_text(out / "table.md", markdown(labels, sections, header, notes))
-    write_text(out / "table.tex", latex(labels, sections))
-    write_text(out / "aggregate.md", aggregate_markdown(agg, agg_notes, header))
+    atomic_write_text(out / "table.md", markdown(labels, sections, header, notes))
+    atomic_write_text(out / "table.tex", latex(labels, sections))
+    atomic_write_text(out / "aggregate.md", aggregate_markdown(agg, agg_notes, header))
     files += ["table.md", "table.tex", "aggregate.md"]
     bias_comparisons, bias_compare_notes = bias_compare(
         bgroups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
@@ -336,7 +330,8 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
         groups, options.compare, options.budgets, options.reps, options.seed, options.compare_window
     )
     if options.compare:
-        write_text(out / "compare.md", compare_markdown(comparisons, compare_notes, header, options.compare_window))
+        text = compare_markdown(comparisons, compare_notes, header, options.compare_window)
+        atomic_write_text(out / "compare.md", text)
         files.append("compare.md")
     if agg is not None and options.figures:
         files += [p.name for p in plot_aggregate(agg, out / "aggregate")]
@@ -365,7 +360,7 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
             "files": [*files, "summary.json"],
         }
     )
-    write_text(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    atomic_write_json(out / "summary.json", summary)
     return summary
 
 
