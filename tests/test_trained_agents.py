@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import os
 from pathlib import Path
@@ -18,20 +19,45 @@ from helpers import dpsac_eval
 AGENTS = Path(os.environ.get("DPSAC_AGENTS", Path(__file__).resolve().parent.parent / "agents"))
 TASKS = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
 LABELS = ("dpsac", "sac")
+SEEDS = 10  # per task and label in the study (docs/study/plan.md)
 EPISODES = 5  # the first 5 of the recorded evaluation's 10 episodes, replayed from the same initial states
 FOLDERS = sorted(d for d in AGENTS.glob("*/*") if (d / "agent.json").exists())
 STUDY = Path(__file__).resolve().parent.parent / "docs" / "study" / "runs"
 
 
-def test_the_agents_are_those_of_every_finished_set_of_seeds() -> None:
-    # TD3 from the parity runs (the one task the project has TD3 runs of); SAC's and DP-SAC's once the study's 80
-    # runs are all finished, as its plan's addendum fixes
-    # the runs the trainer stopped as diverged are results too, kept apart (benchmarks/study.sh), and no agent
-    states = [json.loads(s.read_text())["state"] for s in STUDY.glob("*/*/seed_*/status.json")]
-    diverged = [json.loads(s.read_text())["state"] for s in (STUDY.parent / "diverged").glob("*/*/seed_*/status.json")]
-    study_done = states.count("done") + diverged.count("diverged") == 80
-    expected = ["Hopper-v5/td3", *(f"{t}/{a}" for t in TASKS for a in LABELS if study_done)]
-    assert [f"{d.parent.name}/{d.name}" for d in FOLDERS] == sorted(expected)
+def finished_sets() -> dict[str, list[Path]]:
+    """The study's finished runs of each "task/label" whose 10 seeds are all done or diverged (the plan)."""
+    finished: dict[str, list[Path]] = {}
+    ended: dict[str, int] = {}
+    for records in (STUDY, STUDY.parent / "diverged"):
+        for s in records.glob("*/*/seed_*/status.json"):
+            state, key = json.loads(s.read_text())["state"], f"{s.parents[2].name}/{s.parents[1].name}"
+            ended[key] = ended.get(key, 0) + (state in ("done", "diverged"))
+            if state == "done" and records == STUDY:
+                finished.setdefault(key, []).append(s.parent)
+    return {key: runs for key, runs in finished.items() if ended[key] == SEEDS}
+
+
+def lower_median_seed(runs: list[Path]) -> int:
+    """experiments/agents.py's rule: the lower median by the final evaluation's mean return, ties to the lower seed."""
+    ranked = []
+    for run in runs:
+        with open(run / "eval.csv", newline="") as f:
+            last = list(csv.DictReader(f))[-1]
+        ranked.append((float(last["return_mean"]), int(run.name.removeprefix("seed_"))))
+    return sorted(ranked)[(len(ranked) - 1) // 2][1]
+
+
+def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_the_study_page_is() -> None:
+    # TD3 from the parity runs (the one task the project has TD3 runs of); SAC's and DP-SAC's of a task once its 10
+    # seeds of that label are finished, as the plan's addendum fixes; benchmarks/study_finish.sh makes them, and a
+    # session's end may stop it part-way, so all of them are required once it has written the study's page
+    sets = finished_sets()
+    names = [f"{d.parent.name}/{d.name}" for d in FOLDERS]
+    assert "Hopper-v5/td3" in names and set(names) <= {"Hopper-v5/td3", *sets}, (names, sorted(sets))
+    summary = STUDY.parent / "summary.json"
+    if summary.exists() and json.loads(summary.read_text()).get("study", {}).get("complete"):
+        assert names == sorted({"Hopper-v5/td3", *(f"{t}/{a}" for t in TASKS for a in LABELS)})
     for d in FOLDERS:
         assert sorted(p.name for p in d.iterdir()) == [
             "agent.json",
@@ -40,6 +66,11 @@ def test_the_agents_are_those_of_every_finished_set_of_seeds() -> None:
             "policy.safetensors",
         ]
         assert (d / "policy.safetensors").stat().st_size < 1_500_000  # about a megabyte at most: 2 policies 256x256
+        agent = json.loads((d / "agent.json").read_text())
+        runs = sets.get(f"{d.parent.name}/{d.name}")
+        if runs is not None:
+            assert agent["seed"] == lower_median_seed(runs) and agent["picked_from"] == len(runs), agent["seed"]
+            assert agent["records"] == f"docs/study/runs/{d.parent.name}/{d.name}/seed_{agent['seed']}"
 
 
 @pytest.mark.parametrize("folder", FOLDERS, ids=[f"{d.parent.name}-{d.name}" for d in FOLDERS])
