@@ -19,8 +19,9 @@ then the very policy the study scored. An unfinished retraining starts again fro
 would add a resume the record does not have; a finished one in DIR is checked again and reused. A retraining
 that parts from its record (another kind of CPU rounds otherwise) is refused, or with --keep-unmatched kept as the
 same seed's policy trained again, with its own last evaluation as its score and the step where it parts named.
-Each agent trained again is made in OUT as soon as its retraining ends: stopped part-way, the call keeps those
-made, and a later one (on another machine too, once OUT is committed) goes on from them.
+Each agent trained again is made in OUT as soon as its retraining ends, and each whose policy is at hand before
+any retraining starts: stopped part-way, the call keeps those made, and a later one (on another machine too,
+once OUT is committed) goes on from them.
 
 With --videos, each task's DP-SAC agent plays the first episode of its recorded evaluation into
 VIDEOS/<task>.webm, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
@@ -156,8 +157,9 @@ def policy_source(chosen: Chosen, policies: Path, retrained: Path | None, out: P
 
 def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path, workers: int, keep: bool) -> None:
     """Retrains into ``into``, ``workers`` at a time, each chosen run whose policy is in none of the folders, and
-    makes its agent in ``out`` as soon as it is trained, so that a stop part-way keeps those made (a later call
-    finds them there); one that parts from its record is refused unless ``keep``."""
+    makes its agent in ``out`` as soon as it is trained, and those whose policy is at hand before any starts, so
+    that a stop part-way keeps those made (a later call finds them there); a retraining that parts from its record
+    is refused unless ``keep``."""
     missing = []
     for c in chosen:
         rel = c.run.path.relative_to(c.records)
@@ -167,6 +169,9 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
             missing.append(c)
         elif found == into / rel:  # a retraining finished by an earlier call, checked again
             accept(c, policies, into, out, keep)
+        elif found == policies / rel:  # at hand: made before any retraining starts, so that a stop keeps it too
+            copy_agent(c, policies, into, out)
+            print(f"made {out / c.run.env / c.run.label}", flush=True)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
     with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
         futures = {pool.submit(retrain, c.run.path, c.records, into): c for c in missing}

@@ -187,9 +187,14 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     (records / "_sweep").mkdir()
     shutil.copy(out / "_sweep" / "events.jsonl", records / "_sweep" / "events.jsonl")
     # beside it a second record whose retraining, queued after the first (one worker), fails at once: stopped
-    # part-way, the call has made the first agent already
+    # part-way, the call has made the first agent already, and before any retraining the one whose policy is there
     broken = records / "Hopper-v5" / "zz" / "seed_0"
     shutil.copytree(kept, broken)
+    present = records / "Hopper-v5" / "yy" / "seed_0"
+    shutil.copytree(kept, present)
+    (policies / "Hopper-v5" / "yy" / "seed_0").mkdir(parents=True)
+    for name in ("policy.safetensors", "policy.json"):
+        shutil.copy(run / name, policies / "Hopper-v5" / "yy" / "seed_0" / name)
     saved = json.loads((broken / "config.json").read_text())
     saved["config"]["tau"] = 5.0
     (broken / "config.json").write_text(json.dumps(saved))
@@ -198,11 +203,15 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     assert part.returncode != 0 and "tau=5.0 is invalid" in part.stderr, part.stderr
     said = f"retraining Hopper-v5/sac/seed_0 into {retrained}: its policy is not under {policies}"
     assert part.stdout.splitlines()[0] == said and f"made {agents / 'Hopper-v5' / 'sac'}" in part.stdout
+    assert part.stdout.splitlines()[1] == f"made {agents / 'Hopper-v5' / 'yy'}", part.stdout
+    made = agents / "Hopper-v5" / "yy" / "policy.safetensors"
+    assert made.read_bytes() == (run / "policy.safetensors").read_bytes()
     for name in ("policy.safetensors", "policy.json"):
         assert (agents / "Hopper-v5" / "sac" / name).read_bytes() == (run / name).read_bytes(), name
     assert json.loads((agents / "Hopper-v5" / "sac" / "agent.json").read_text())["retrained"] is True
     # a later call with the agents kept (committed) and nothing retrained left (a new machine) goes on from them
     shutil.rmtree(broken.parent)
+    shutil.rmtree(present.parent)
     done = agents_cli(records, policies, agents, tmp_path / "a.md", "--retrain", str(tmp_path / "elsewhere"))
     assert done.returncode == 0, done.stderr
     assert "retraining" not in done.stdout and not (tmp_path / "elsewhere").exists(), done.stdout

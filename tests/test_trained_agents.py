@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -23,6 +24,7 @@ SEEDS = 10  # per task and label in the study (docs/study/plan.md)
 EPISODES = 5  # the first 5 of the recorded evaluation's 10 episodes, replayed from the same initial states
 FOLDERS = sorted(d for d in AGENTS.glob("*/*") if (d / "agent.json").exists())
 STUDY = Path(__file__).resolve().parent.parent / "docs" / "study" / "runs"
+PAGE = Path(__file__).resolve().parent.parent / "docs" / "agents.md"  # experiments/agents.py writes it last
 
 
 def finished_sets() -> dict[str, list[Path]]:
@@ -48,16 +50,18 @@ def lower_median_seed(runs: list[Path]) -> int:
     return sorted(ranked)[(len(ranked) - 1) // 2][1]
 
 
-def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_the_study_page_is() -> None:
+def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_their_page_is() -> None:
     # TD3 from the parity runs (the one task the project has TD3 runs of); SAC's and DP-SAC's of a task once its 10
     # seeds of that label are finished, as the plan's addendum fixes; benchmarks/study_finish.sh makes them, and a
-    # session's end may stop it part-way, so all of them are required once it has written the study's page
+    # session's end may stop it part-way, so all of them are required once the call that ends writes their page
     sets = finished_sets()
     names = [f"{d.parent.name}/{d.name}" for d in FOLDERS]
     assert "Hopper-v5/td3" in names and set(names) <= {"Hopper-v5/td3", *sets}, (names, sorted(sets))
-    summary = STUDY.parent / "summary.json"
-    if summary.exists() and json.loads(summary.read_text()).get("study", {}).get("complete"):
-        assert names == sorted({"Hopper-v5/td3", *(f"{t}/{a}" for t in TASKS for a in LABELS)})
+    if PAGE.exists():
+        listed = re.findall(r"\| `agents/([^`]+)` \|", PAGE.read_text())
+        assert listed == names, (listed, names)
+        if len(sets) == len(TASKS) * len(LABELS):
+            assert names == sorted({"Hopper-v5/td3", *sets})
     for d in FOLDERS:
         assert sorted(p.name for p in d.iterdir()) == [
             "agent.json",
