@@ -17,6 +17,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - Results:
+      - "Does DP-SAC beat SAC?": study/README.md
       - "The study's plan": study/plan.md
       - "The study's log": study/log.md
   - The algorithm:
@@ -43,6 +44,19 @@ nav:
 # each study's full record, linked from its summary page; then the pages written by `dpsac report`, linked
 # from the studies' pages
 not_in_nav: |
+  /study/earlier.md
+  /study/table.md
+  /study/aggregate.md
+  /study/compare.md
+  /study/bias.md
+  /study/at-budget/table.md
+  /study/at-budget/aggregate.md
+  /study/at-budget/compare.md
+  /study/at-budget/bias.md
+  /study/at-steps/table.md
+  /study/at-steps/aggregate.md
+  /study/at-steps/compare.md
+  /study/at-steps/bias.md
   /speed-appendix.md
   /reproduction/appendix.md
   /parity/appendix.md
