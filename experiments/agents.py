@@ -8,8 +8,9 @@ seeds are ranked by their evaluation at the budget (the mean return of the final
 eval.csv's last row: the policy that is kept is that one) and the lower median is taken (rank 5 of 10; ties go
 to the lower seed). Its policy.json and policy.safetensors, from the run directory under POLICIES (the records
 in the repository hold no policies), are copied into OUT/<task>/<label>/ with the run's config.json (so that
-``dpsac eval OUT/<task>/<label>`` replays the run's own evaluation episodes) and agent.json (the score, the seed,
-where the run's records are). The page lists them. An agent already in OUT from the same run is kept.
+``dpsac eval OUT/<task>/<label>`` plays the initial states of the run's own evaluation episodes) and agent.json
+(the score, the seed, where the run's records are). The page lists them. An agent already in OUT from the same run
+is kept.
 
 A run's policy lives only on the machine that trained it. With --retrain DIR, a chosen run whose policy is not
 under POLICIES is trained again into DIR from its config.json, stopped and resumed where the study's run was (the
@@ -288,8 +289,10 @@ def page(agents: list[dict[str, Any]], out: Path) -> str:
 Trained policies to try without training first: for each of the four tasks, SAC and DP-SAC after 100,000 steps
 of [the study of DP-SAC against SAC](study/README.md), and TD3 where the project has runs of it; each is the
 seed whose score is the median of its seeds. Each folder holds the policy and the run's own configuration; the
-score is the run's last evaluation (the mean return ± S.D. of its evaluation episodes), which `dpsac eval`
-replays.
+score is the run's last evaluation (the mean return ± S.D. of its evaluation episodes). `dpsac eval` plays
+the same initial states again, but not the same digits: its numpy policy sums in another order than the
+trainer's XLA, and over hundreds of steps a fall comes earlier or later, so its returns can differ from the
+recorded ones by about their spread.
 
 | task | algorithm | return | seed | of seeds | steps | folder | the run's records |
 |---|---|---|---|---|---|---|---|

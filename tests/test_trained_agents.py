@@ -89,9 +89,11 @@ def test_an_agent_replays_its_recorded_evaluation(folder: Path) -> None:
     returns, _ = run_episodes(policy, _make_raw(agent["task"]), EPISODES, eval_seed(agent["seed"]))
     # the same initial states as the run's last evaluation, but the numpy policy's float32 sums run in another
     # order than XLA's, and over hundreds of steps a fall comes earlier or later: an episode's return can move by
-    # about the episodes' spread, so the mean of the replays is held to the recorded episodes' within 1.5 S.D.
+    # about the episodes' spread S (Walker2d-v5 SAC: 577 recorded, 1577 replayed), as if drawn afresh. Two means of
+    # 5 such draws differ with S.D. S * sqrt(2 / 5), so 2.5 S is 4 of those: a chance failure of one of the nine
+    # agents is then rare, and a policy of another task or an untrained one still falls far outside
     recorded = agent["returns"][:EPISODES]
-    spread = 1.5 * agent["return_std"] + 1e-3 * abs(agent["return_mean"])
+    spread = 2.5 * agent["return_std"] + 1e-3 * abs(agent["return_mean"])
     assert abs(np.mean(returns) - np.mean(recorded)) <= spread, (returns, recorded, spread)
 
 
