@@ -36,6 +36,9 @@ import csv
 import dataclasses
 import json
 import multiprocessing
+import multiprocessing.queues
+import os
+import queue
 import shutil
 from collections.abc import Sequence
 from pathlib import Path
@@ -118,6 +121,24 @@ def retrain(run_path: Path, records: Path, policies: Path) -> Path:
     return directory
 
 
+def pin_worker(cores: multiprocessing.queues.Queue[int] | queue.Queue[int]) -> None:
+    """A retraining worker on a core of its own: a run with ``threads=1`` would take the first usable core, the
+    same for every worker (``dpsac.device``), as ``dpsac sweep`` pins each of its runs apart."""
+    try:
+        core = cores.get(timeout=10)
+    except queue.Empty:  # no core to give (a platform without affinity): the worker runs where it is
+        return
+    os.sched_setaffinity(0, {core})
+
+
+def worker_cores(workers: int) -> list[int]:
+    """The core of each worker, in turn over the usable ones; none where the platform has no affinity."""
+    if not hasattr(os, "sched_getaffinity"):
+        return []
+    usable = sorted(os.sched_getaffinity(0))
+    return [usable[i % len(usable)] for i in range(workers)]
+
+
 def has_policy(directory: Path) -> bool:
     return all((directory / n).exists() for n in POLICY_FILES)
 
@@ -174,7 +195,12 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
             copy_agent(c, policies, into, out)
             print(f"made {out / c.run.env / c.run.label}", flush=True)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
-    with concurrent.futures.ProcessPoolExecutor(workers, mp_context=context) as pool:
+    cores: multiprocessing.queues.Queue[int] = context.Queue()
+    for core in worker_cores(workers):
+        cores.put(core)
+    with concurrent.futures.ProcessPoolExecutor(
+        workers, mp_context=context, initializer=pin_worker, initargs=(cores,)
+    ) as pool:
         futures = {pool.submit(retrain, c.run.path, c.records, into): c for c in missing}
         for future in concurrent.futures.as_completed(futures):
             print(f"retrained {future.result()}", flush=True)

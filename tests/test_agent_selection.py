@@ -7,6 +7,7 @@ import importlib.util
 import io
 import json
 import os
+import queue
 import shutil
 import signal
 import subprocess
@@ -236,3 +237,18 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     assert (agent["steps"], agent["return_mean"]) == (int(last[0]), float(last[1])), (agent, last)
     said = f"its score is its own last evaluation, {float(last[1]):.0f}, not the run's"
     assert said in (tmp_path / "c.md").read_text()
+
+
+def test_each_retraining_worker_takes_a_core_of_its_own() -> None:
+    # dpsac pins a run with threads=1 to the first usable core: two workers left to it would share one core
+    usable = sorted(os.sched_getaffinity(0))
+    cores = agents_script.worker_cores(len(usable) + 1)
+    assert cores == [*usable, usable[0]]  # each core in turn, then round again
+    given: queue.Queue[int] = queue.Queue()
+    given.put(usable[-1])
+    saved = os.sched_getaffinity(0)
+    try:
+        agents_script.pin_worker(given)
+        assert os.sched_getaffinity(0) == {usable[-1]}
+    finally:
+        os.sched_setaffinity(0, saved)
