@@ -18,8 +18,9 @@ ROOT=${STUDY_ROOT:-$HOME/study}
 PY=.venv/bin/python
 [ -x "$PY" ] || bash scripts/setup.sh
 # the finished runs, and those the trainer stopped as diverged (kept apart by benchmarks/study.sh: results too)
-done_runs=$(grep -l '"state": "done"' docs/study/runs/*/*/seed_*/status.json 2>/dev/null | wc -l)
-diverged=$(grep -l '"state": "diverged"' docs/study/diverged/*/*/seed_*/status.json 2>/dev/null | wc -l)
+# (grep fails where no file matches, as where nothing diverged: under pipefail that alone would end the script)
+done_runs=$( (grep -l '"state": "done"' docs/study/runs/*/*/seed_*/status.json 2>/dev/null || true) | wc -l)
+diverged=$( (grep -l '"state": "diverged"' docs/study/diverged/*/*/seed_*/status.json 2>/dev/null || true) | wc -l)
 [ $((done_runs + diverged)) -eq 80 ] || {
   echo "study_finish: $done_runs of 80 runs are done and $diverged diverged; bash benchmarks/study.sh goes on" >&2
   exit 1
