@@ -7,8 +7,10 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import imageio.v2 as iio
+import mujoco
 import numpy as np
 import pytest
 
@@ -70,6 +72,22 @@ def test_a_webm_keeps_every_frame_and_a_gif_every_fifth_in_real_time(
         n, size, rate, first = read_video(path)
         assert (n, size, rate) == (frames, (96, 64), fps) and first.std() > 10
     assert sorted(p.name for p in tmp_path.iterdir()) == [path.name]
+
+
+@pytest.mark.parametrize("task", ["HalfCheetah-v5", "Hopper-v5"])
+def test_the_camera_follows_an_agent_that_runs_away(gl: None, task: str) -> None:
+    # a free camera stays where the episode started, so a policy that runs left the picture within seconds
+    env = video.render_env(task, (32, 24))
+    env.reset(seed=0)
+    sim: Any = env.unwrapped  # a MujocoEnv
+    env.render()
+    scene = sim.mujoco_renderer.viewer.scn  # what the last frame was drawn with
+    before = np.array(scene.camera[0].pos)
+    sim.data.qpos[0] += 10.0  # the root 10 m further along the track
+    mujoco.mj_forward(sim.model, sim.data)
+    env.render()
+    np.testing.assert_allclose(np.array(scene.camera[0].pos) - before, [10.0, 0.0, 0.0], atol=1e-6)
+    env.close()
 
 
 def test_a_failed_recording_leaves_no_file(gl: None, tmp_path: Path) -> None:

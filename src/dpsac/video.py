@@ -82,6 +82,15 @@ def render_env(env_id: str, size: tuple[int, int] | None = None) -> gym.Env:
         # set before the first render creates the GL context that reads them
         model.vis.quality.shadowsize = min(int(model.vis.quality.shadowsize), 1024)
         model.vis.quality.offsamples = 0
+    renderer = getattr(env.unwrapped, "mujoco_renderer", None)
+    if model is not None and renderer is not None:
+        import mujoco
+
+        # Gymnasium (1.4) draws with a free camera fixed where the episode starts, which a running agent leaves
+        # within seconds; the task's own "track" camera follows its centre of mass, as earlier Gymnasiums drew it
+        track = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, "track")
+        if track != -1:
+            renderer.camera_id = track
     return env
 
 
