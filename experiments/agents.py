@@ -192,8 +192,7 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
         elif found == into / rel:  # a retraining finished by an earlier call, checked again
             accept(c, policies, into, out, keep)
         elif found == policies / rel:  # at hand: made before any retraining starts, so that a stop keeps it too
-            copy_agent(c, policies, into, out)
-            print(f"made {out / c.run.env / c.run.label}", flush=True)
+            make(c, policies, into, out)
     context = multiprocessing.get_context("spawn")  # a fresh interpreter each: JAX and threads set per run
     cores: multiprocessing.queues.Queue[int] = context.Queue()
     for core in worker_cores(workers):
@@ -216,6 +215,10 @@ def accept(chosen: Chosen, policies: Path, into: Path, out: Path, keep: bool) ->
         print(f"{source.path}: kept, though {source.differs} from the record's (--keep-unmatched)", flush=True)
     else:
         check_same(chosen.run.path, into / chosen.run.path.relative_to(chosen.records))  # refused, naming where
+    make(chosen, policies, into, out)
+
+
+def make(chosen: Chosen, policies: Path, into: Path, out: Path) -> None:
     agent = copy_agent(chosen, policies, into, out)
     print(f"made {out / agent['task'] / agent['label']}", flush=True)
 
