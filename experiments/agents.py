@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from dpsac.config import Config, ConfigError
+from dpsac.device import usable_cores
 from dpsac.report import shown_path
 from dpsac.report.history import stops
 from dpsac.report.load import RunData, load_runs
@@ -133,9 +134,9 @@ def pin_worker(cores: multiprocessing.queues.Queue[int] | queue.Queue[int]) -> N
 
 def worker_cores(workers: int) -> list[int]:
     """The core of each worker, in turn over the usable ones; none where the platform has no affinity."""
-    if not hasattr(os, "sched_getaffinity"):
+    if not hasattr(os, "sched_setaffinity"):
         return []
-    usable = sorted(os.sched_getaffinity(0))
+    usable = usable_cores()
     return [usable[i % len(usable)] for i in range(workers)]
 
 

@@ -18,6 +18,13 @@ from dpsac.config import ConfigError, Device
 log = logging.getLogger(__name__)
 
 
+def usable_cores() -> list[int]:
+    """The cores this process may run on, in order; every core where the platform has no affinity."""
+    if hasattr(os, "sched_getaffinity"):
+        return sorted(os.sched_getaffinity(0))
+    return list(range(os.cpu_count() or 1))
+
+
 def configure_threads(threads: int | None, device: Device = "auto") -> None:
     """Set XLA's CPU threading (and skip GPU discovery for --device cpu) before JAX starts.
 
@@ -41,7 +48,7 @@ def configure_threads(threads: int | None, device: Device = "auto") -> None:
         if flag not in flags:
             os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
     if hasattr(os, "sched_setaffinity"):
-        usable = sorted(os.sched_getaffinity(0))
+        usable = usable_cores()
         if threads < len(usable):
             os.sched_setaffinity(0, usable[:threads])
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):

@@ -5,13 +5,13 @@ populations of growing size in one process (speed per seed and together, memory 
 from __future__ import annotations
 
 import argparse
-import os
 import tempfile
 from typing import Any
 
 from dpsac.bench.end_to_end import ours
 from dpsac.bench.harness import BATCH, HIDDEN
 from dpsac.bench.process import run_worker
+from dpsac.device import usable_cores
 
 
 def worker_sweep(algo: str, env_id: str, warmup: int, steps: int, skip: int, runs: int) -> dict[str, Any]:
@@ -75,7 +75,7 @@ def measure_population(ns: argparse.Namespace) -> None:
 
 def measure_sweep(ns: argparse.Namespace) -> None:
     """A 2-run local sweep on 2 cores against one run alone on one core with one thread."""
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    cores = len(usable_cores())
     n = min(2, cores)
     print(f"\nsweep: {n} DP-SAC runs as `dpsac sweep` (one per core, 1 thread each) against one run on 1 core")
     alone = ours(ns, "dpsac", 1, steps=ns.pop_steps, core=0)  # on one core, as each sweep run is

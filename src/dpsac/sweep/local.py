@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from dpsac.config import Config
+from dpsac.device import usable_cores
 from dpsac.sweep.records import SWEEP_DIR, run_log_path, run_name
 from dpsac.sweep.unit import Outcome, describe_outcome, record_unit_crash, run_unit
 
@@ -40,7 +41,7 @@ def _local_worker(cfg_dicts: list[dict[str, Any]], sweep_id: str, cores: list[in
 
 def core_slots(workers: int | None, cpus_per_run: int) -> list[list[int]]:
     """The cores of each local worker: distinct cores while they last, then shared round-robin."""
-    cores = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else list(range(os.cpu_count() or 1))
+    cores = usable_cores()
     n = workers if workers is not None else max(1, len(cores) // cpus_per_run)
     return [[cores[(i * cpus_per_run + j) % len(cores)] for j in range(cpus_per_run)] for i in range(n)]
 
