@@ -25,7 +25,7 @@ any retraining starts: stopped part-way, the call keeps those made, and a later 
 once OUT is committed) goes on from them.
 
 With --videos, each task's DP-SAC agent plays the first episode of its recorded evaluation into
-VIDEOS/<task>.webm, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
+VIDEOS/<task>.webm, which the page plays, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
 """
 
 from __future__ import annotations
@@ -286,7 +286,15 @@ def videos(agents: list[dict[str, Any]], out: Path, where: Path) -> None:
             print(f"{where / a['task']}{suffix}: return {returns[0]:.1f} (recorded {a['returns'][0]:.1f})")
 
 
-def page(agents: list[dict[str, Any]], out: Path) -> str:
+def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | None) -> str:
+    """The agents' page, written at ``where``; with ``videos``, each task's DP-SAC agent playing (HTML video)."""
+    clips = " ".join(
+        f'<video src="{os.path.relpath(videos / (a["task"] + ".webm"), where.parent)}" title="{a["task"]}" '
+        'width="240" autoplay loop muted playsinline></video>'
+        for a in agents
+        if a["label"] == "dpsac" and videos is not None
+    )
+    shown = f"\n\nEach task's DP-SAC agent, the first episode of its recorded evaluation:\n\n{clips}" if clips else ""
     rows = "\n".join(
         f"| {a['task']} | {LABELS.get(a['label'], a['label'])} | {a['return_mean']:.0f} ± {a['return_std']:.0f} "
         f"| {a['seed']} | {a['picked_from']} | {a['steps']:,} | `{out}/{a['task']}/{a['label']}` | `{a['records']}` |"
@@ -328,7 +336,7 @@ recorded ones by about their spread.
 |---|---|---|---|---|---|---|---|
 {rows}
 
-{again}
+{again}{shown}
 
 Run one, or record a video of it (needs `dpsac[video]` and, on a machine without a GPU, `libosmesa6`):
 
@@ -401,7 +409,7 @@ def main() -> None:
         raise SystemExit(f"agents: {e}") from e
     for stale in {d for d in args.out.glob("*/*") if d.is_dir()} - {args.out / a["task"] / a["label"] for a in agents}:
         shutil.rmtree(stale)
-    atomic_write_bytes(args.page, page(agents, args.out).encode())
+    atomic_write_bytes(args.page, page(agents, args.out, args.page, args.videos).encode())
     for a in agents:
         print(f"{a['task']} {a['label']}: seed {a['seed']}, the median of {a['picked_from']}, {a['return_mean']:.1f}")
     if args.videos is not None:

@@ -252,3 +252,13 @@ def test_each_retraining_worker_takes_a_core_of_its_own() -> None:
         assert os.sched_getaffinity(0) == {usable[-1]}
     finally:
         os.sched_setaffinity(0, saved)
+
+
+def test_the_page_plays_each_tasks_dpsac_agent_from_where_it_is_written(tmp_path: Path) -> None:
+    agent = {"task": "Hopper-v5", "seed": 3, "picked_from": 10, "steps": 100_000, "records": "r"}
+    agent |= {"return_mean": 730.6, "return_std": 167.2, "returns": [680.2]}
+    found = [{**agent, "label": "sac"}, {**agent, "label": "dpsac"}]
+    text = agents_script.page(found, Path("agents"), Path("docs/agents.md"), Path("docs/img/agents"))
+    assert text.count("<video ") == 1  # DP-SAC's alone
+    assert '<video src="img/agents/Hopper-v5.webm" title="Hopper-v5"' in text  # relative to docs/
+    assert "<video " not in agents_script.page(found, Path("agents"), Path("docs/agents.md"), None)
