@@ -24,7 +24,7 @@ Each agent trained again is made in OUT as soon as its retraining ends, and each
 any retraining starts: stopped part-way, the call keeps those made, and a later one (on another machine too,
 once OUT is committed) goes on from them.
 
-With --videos, each task's DP-SAC agent plays the first episode of its recorded evaluation into
+With --videos, each task's DP-SAC agent plays from the first initial state of its recorded evaluation into
 VIDEOS/<task>.webm, which the page plays, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
 """
 
@@ -270,7 +270,7 @@ def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path
 
 
 def videos(agents: list[dict[str, Any]], out: Path, where: Path) -> None:
-    """Each task's DP-SAC agent, the first episode of its recorded evaluation: a WebM and a small GIF."""
+    """Each task's DP-SAC agent, from its recorded evaluation's first initial state: a WebM and a small GIF."""
     from dpsac import load_policy, video
     from dpsac.evaluate import eval_seed, run_episodes
 
@@ -294,7 +294,8 @@ def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | No
         for a in agents
         if a["label"] == "dpsac" and videos is not None
     )
-    shown = f"\n\nEach task's DP-SAC agent, the first episode of its recorded evaluation:\n\n{clips}" if clips else ""
+    lead = "Each task's DP-SAC agent, from the initial state of its recorded evaluation's first episode:"
+    shown = f"\n\n{lead}\n\n{clips}" if clips else ""
     rows = "\n".join(
         f"| {a['task']} | {LABELS.get(a['label'], a['label'])} | {a['return_mean']:.0f} ± {a['return_std']:.0f} "
         f"| {a['seed']} | {a['picked_from']} | {a['steps']:,} | `{out}/{a['task']}/{a['label']}` | `{a['records']}` |"
