@@ -1,7 +1,8 @@
 """The project's trained agents: the median seed's final policy of each task and label of a study.
 
     python experiments/agents.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out agents]
-        [--page docs/agents.md] [--videos docs/img/agents] [--retrain DIR [--workers 2] [--keep-unmatched]]
+        [--page docs/agents.md] [--videos docs/img/agents [--gif TASK...]]
+        [--retrain DIR [--workers 2] [--keep-unmatched]]
 
 For each task and label of the records folders (each with all its labels, or FOLDER:LABEL for that one), the
 seeds are ranked by their evaluation at the budget (the mean return of the final policy's evaluation episodes,
@@ -24,8 +25,9 @@ Each agent trained again is made in OUT as soon as its retraining ends, and each
 any retraining starts: stopped part-way, the call keeps those made, and a later one (on another machine too,
 once OUT is committed) goes on from them.
 
-With --videos, each task's DP-SAC agent plays from the first initial state of its recorded evaluation into
-VIDEOS/<task>.webm, which the page plays, and into VIDEOS/<task>.gif, smaller, for pages that play no video.
+With --videos, each task's DP-SAC agent plays from the first initial state of its recorded evaluation, for its
+first 10 seconds (CLIP_SECONDS), into VIDEOS/<task>.webm, which the page plays, and with --gif TASK into
+VIDEOS/<task>.gif, smaller, for pages that play no video (the README).
 """
 
 from __future__ import annotations
@@ -53,6 +55,7 @@ from dpsac.report.same import first_difference
 from dpsac.runs import atomic_write_bytes
 
 POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
+CLIP_SECONDS = 10  # of each video: a whole Ant-v5 or HalfCheetah-v5 episode is 50 s, megabytes as a GIF
 LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
 RULE = (
     "the lower median of the seeds by their evaluation at the budget (of n seeds, the (n + 1) // 2-th from the "
@@ -269,8 +272,11 @@ def copy_agent(chosen: Chosen, policies: Path, retrained: Path | None, out: Path
     return agent
 
 
-def videos(agents: list[dict[str, Any]], out: Path, where: Path) -> None:
-    """Each task's DP-SAC agent, from its recorded evaluation's first initial state: a WebM and a small GIF."""
+def videos(agents: list[dict[str, Any]], out: Path, where: Path, gifs: Sequence[str]) -> None:
+    """Each task's DP-SAC agent, from its recorded evaluation's first initial state, for at most CLIP_SECONDS:
+    a WebM, and a small GIF for each task in ``gifs``."""
+    from gymnasium.wrappers import TimeLimit
+
     from dpsac import load_policy, video
     from dpsac.evaluate import eval_seed, run_episodes
 
@@ -279,11 +285,13 @@ def videos(agents: list[dict[str, Any]], out: Path, where: Path) -> None:
         if a["label"] != "dpsac":
             continue
         policy = load_policy(out / a["task"] / a["label"])
-        for suffix, size in ((".webm", (320, 240)), (".gif", (200, 150))):
+        kinds = [(".webm", (320, 240))] + ([(".gif", (200, 150))] if a["task"] in gifs else [])
+        for suffix, size in kinds:
             env = video.render_env(a["task"], size)
+            steps = round(CLIP_SECONDS * env.metadata["render_fps"])  # one frame a step
             with video.record(env, where / f"{a['task']}{suffix}") as recorder:
-                returns, _ = run_episodes(policy, recorder, 1, eval_seed(a["seed"]))
-            print(f"{where / a['task']}{suffix}: return {returns[0]:.1f} (recorded {a['returns'][0]:.1f})")
+                returns, lengths = run_episodes(policy, TimeLimit(recorder, steps), 1, eval_seed(a["seed"]))
+            print(f"{where / a['task']}{suffix}: {lengths[0]} steps, return {returns[0]:.1f}", flush=True)
 
 
 def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | None) -> str:
@@ -294,7 +302,10 @@ def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | No
         for a in agents
         if a["label"] == "dpsac" and videos is not None
     )
-    lead = "Each task's DP-SAC agent, from the initial state of its recorded evaluation's first episode:"
+    lead = (
+        f"Each task's DP-SAC agent, its first {CLIP_SECONDS} seconds from the initial state of its recorded "
+        "evaluation's first episode:"
+    )
     shown = f"\n\n{lead}\n\n{clips}" if clips else ""
     rows = "\n".join(
         f"| {a['task']} | {LABELS.get(a['label'], a['label'])} | {a['return_mean']:.0f} ± {a['return_std']:.0f} "
@@ -390,7 +401,8 @@ def main() -> None:
     parser.add_argument("--policies", type=Path, required=True, help="the run directories with their policies")
     parser.add_argument("--out", type=Path, default=Path("agents"))
     parser.add_argument("--page", type=Path, default=Path("docs/agents.md"))
-    parser.add_argument("--videos", type=Path, help="write each task's DP-SAC agent's first episode here")
+    parser.add_argument("--videos", type=Path, help="write each task's DP-SAC agent playing here (WebM)")
+    parser.add_argument("--gif", nargs="*", default=[], metavar="TASK", help="and for these tasks a GIF too")
     parser.add_argument("--retrain", type=Path, metavar="DIR", help="retrain here the chosen runs lacking a policy")
     parser.add_argument("--workers", type=int, default=2, help="retrainings at a time, one core each (default: 2)")
     parser.add_argument(
@@ -414,7 +426,7 @@ def main() -> None:
     for a in agents:
         print(f"{a['task']} {a['label']}: seed {a['seed']}, the median of {a['picked_from']}, {a['return_mean']:.1f}")
     if args.videos is not None:
-        videos(agents, args.out, args.videos)
+        videos(agents, args.out, args.videos, args.gif)
 
 
 if __name__ == "__main__":
