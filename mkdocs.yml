@@ -20,6 +20,7 @@ nav:
       - "Does DP-SAC beat SAC?": study/README.md
       - "The study's plan": study/plan.md
       - "The study's log": study/log.md
+      - Trained agents: agents.md
   - The algorithm:
       - What DP-SAC changes: algorithm.md
       - The specification: specification.md

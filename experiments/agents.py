@@ -303,7 +303,7 @@ def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | No
         if a["label"] == "dpsac" and videos is not None
     )
     lead = (
-        f"Each task's DP-SAC agent, its first {CLIP_SECONDS} seconds from the initial state of its recorded "
+        f"Each task's DP-SAC agent, up to {CLIP_SECONDS} seconds from the initial state of its recorded "
         "evaluation's first episode:"
     )
     shown = f"\n\n{lead}\n\n{clips}" if clips else ""
