@@ -413,8 +413,14 @@ def main() -> None:
     args = parser.parse_args()
     if args.workers < 1:
         parser.error(f"--workers={args.workers} is invalid: must be at least 1")
+    if args.gif and args.videos is None:
+        parser.error("--gif needs --videos: the folder the GIFs go to")
     try:
         chosen = pick(args.records)
+        filmed = sorted({c.run.env for c in chosen if c.run.label == "dpsac"})
+        for task in args.gif:
+            if task not in filmed:
+                raise ConfigError(f"--gif {task} is invalid: the tasks with a DP-SAC agent are {', '.join(filmed)}")
         if args.retrain is not None:
             retrain_missing(chosen, args.policies, args.retrain, args.out, args.workers, args.keep_unmatched)
         agents = [copy_agent(c, args.policies, args.retrain, args.out) for c in chosen]

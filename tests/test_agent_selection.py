@@ -155,6 +155,15 @@ def test_a_run_without_its_policy_is_one_line_naming_it(tmp_path: Path) -> None:
     ]
 
 
+def test_a_gif_of_a_task_without_a_dpsac_agent_is_one_line_naming_the_tasks_that_have_one(tmp_path: Path) -> None:
+    records = tmp_path / "records"
+    write_run(records, "Hopper-v5", "dpsac", 0, [(100_000, 1.0)], total=100_000)
+    argv = (records, tmp_path / "policies", tmp_path / "agents", tmp_path / "a.md", "--videos", str(tmp_path / "v"))
+    done = agents(*argv, "--gif", "Hoper-v5")
+    assert done.returncode != 0 and not (tmp_path / "a.md").exists()
+    assert done.stderr.strip() == "agents: --gif Hoper-v5 is invalid: the tasks with a DP-SAC agent are Hopper-v5"
+
+
 def _sweep(out: Path) -> list[str]:
     sets = ["exploration_steps=200", "hidden=32,32", "batch_size=64", "eval_every=300", "eval_episodes=1"]
     sets += ["checkpoint_every=300", "log_every=100", "device=cpu", "total_steps=1200"]
