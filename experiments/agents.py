@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import argparse
 import concurrent.futures
+import contextlib
 import csv
 import dataclasses
 import json
@@ -42,7 +43,7 @@ import multiprocessing.queues
 import os
 import queue
 import shutil
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any, NamedTuple
 
@@ -111,32 +112,48 @@ def check_same(record: Path, retrained: Path) -> None:
 
 
 def retrain(run_path: Path, records: Path, policies: Path) -> Path:
-    """Trains the recorded run again under ``policies``, with its stops; returns its directory."""
-    from dpsac import train  # JAX is imported here, in the worker, after the run's thread count is known
+    """Trains the recorded run again under ``policies``, with its stops, on a free core; returns its directory."""
+    with on_a_free_core():
+        from dpsac import train  # JAX is imported here, in the worker, after the run's thread count is known
 
-    saved = json.loads((run_path / "config.json").read_text())["config"]
-    cfg = Config(**{**saved, "out": str(policies)})
-    directory = policies / run_path.relative_to(records)
-    overwrite = True
-    name = run_path.relative_to(records).as_posix()
-    for step in [*stops(records, name, cfg.checkpoint_every), cfg.total_steps]:
-        train(dataclasses.replace(cfg, total_steps=step), resume=not overwrite, overwrite=overwrite, progress=False)
-        overwrite = False
-    return directory
+        saved = json.loads((run_path / "config.json").read_text())["config"]
+        cfg = Config(**{**saved, "out": str(policies)})
+        overwrite = True
+        name = run_path.relative_to(records).as_posix()
+        for step in [*stops(records, name, cfg.checkpoint_every), cfg.total_steps]:
+            train(dataclasses.replace(cfg, total_steps=step), resume=not overwrite, overwrite=overwrite, progress=False)
+            overwrite = False
+    return policies / run_path.relative_to(records)
 
 
-def pin_worker(cores: multiprocessing.queues.Queue[int] | queue.Queue[int]) -> None:
-    """A retraining worker on a core of its own: a run with ``threads=1`` would take the first usable core, the
-    same for every worker (``dpsac.device``), as ``dpsac sweep`` pins each of its runs apart."""
+free_cores: multiprocessing.queues.Queue[int] | queue.Queue[int] | None = None  # a worker's, from its initializer
+
+
+def keep_free_cores(cores: multiprocessing.queues.Queue[int] | queue.Queue[int]) -> None:
+    """A worker's initializer: the queue of free cores, one for each retraining running."""
+    global free_cores
+    free_cores = cores
+
+
+@contextlib.contextmanager
+def on_a_free_core() -> Iterator[None]:
+    """The block on a core of its own, given back after: a run with ``threads=1`` would take the first usable
+    core, the same for every worker (``dpsac.device``), as ``dpsac sweep`` pins each of its runs apart."""
     try:
-        core = cores.get(timeout=10)
-    except queue.Empty:  # no core to give (a platform without affinity): the worker runs where it is
-        return
-    os.sched_setaffinity(0, {core})
+        core = free_cores.get(timeout=10) if free_cores is not None else None
+    except queue.Empty:  # no core to give (a platform without affinity): the run stays where it is
+        core = None
+    if core is not None:
+        os.sched_setaffinity(0, {core})
+    try:
+        yield
+    finally:
+        if core is not None and free_cores is not None:
+            free_cores.put(core)
 
 
 def worker_cores(workers: int) -> list[int]:
-    """The core of each worker, in turn over the usable ones; none where the platform has no affinity."""
+    """A core for each worker, in turn over the usable ones; none where the platform has no affinity."""
     if not hasattr(os, "sched_setaffinity"):
         return []
     usable = usable_cores()
@@ -201,8 +218,9 @@ def retrain_missing(chosen: list[Chosen], policies: Path, into: Path, out: Path,
     cores: multiprocessing.queues.Queue[int] = context.Queue()
     for core in worker_cores(workers):
         cores.put(core)
+    # a fresh worker for each retraining (max_tasks_per_child): JAX is set up for each run in a process of its own
     with concurrent.futures.ProcessPoolExecutor(
-        workers, mp_context=context, initializer=pin_worker, initargs=(cores,)
+        workers, mp_context=context, initializer=keep_free_cores, initargs=(cores,), max_tasks_per_child=1
     ) as pool:
         futures = {pool.submit(retrain, c.run.path, c.records, into): c for c in missing}
         for future in concurrent.futures.as_completed(futures):

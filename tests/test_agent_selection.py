@@ -248,7 +248,7 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
     assert said in (tmp_path / "c.md").read_text()
 
 
-def test_each_retraining_worker_takes_a_core_of_its_own() -> None:
+def test_each_retraining_takes_a_free_core_of_its_own_and_gives_it_back(monkeypatch: pytest.MonkeyPatch) -> None:
     # dpsac pins a run with threads=1 to the first usable core: two workers left to it would share one core
     usable = sorted(os.sched_getaffinity(0))
     cores = agents_script.worker_cores(len(usable) + 1)
@@ -256,9 +256,12 @@ def test_each_retraining_worker_takes_a_core_of_its_own() -> None:
     given: queue.Queue[int] = queue.Queue()
     given.put(usable[-1])
     saved = os.sched_getaffinity(0)
+    monkeypatch.setattr(agents_script, "free_cores", None)  # the worker's global, as it was after the test
     try:
-        agents_script.pin_worker(given)
-        assert os.sched_getaffinity(0) == {usable[-1]}
+        agents_script.keep_free_cores(given)
+        with agents_script.on_a_free_core():
+            assert os.sched_getaffinity(0) == {usable[-1]} and given.empty()  # taken while it runs
+        assert given.get_nowait() == usable[-1]  # and given back for the next retraining's fresh worker
     finally:
         os.sched_setaffinity(0, saved)
 
