@@ -48,12 +48,12 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from dpsac.config import Config, ConfigError
-from dpsac.device import usable_cores
 from dpsac.report import shown_path
 from dpsac.report.history import stops
 from dpsac.report.load import RunData, load_runs
 from dpsac.report.same import first_difference
 from dpsac.runs import atomic_write_bytes
+from dpsac.sweep.local import core_slots
 
 POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
 CLIP_SECONDS = 10  # of each video: a whole Ant-v5 or HalfCheetah-v5 episode is 50 s, megabytes as a GIF
@@ -156,8 +156,7 @@ def worker_cores(workers: int) -> list[int]:
     """A core for each worker, in turn over the usable ones; none where the platform has no affinity."""
     if not hasattr(os, "sched_setaffinity"):
         return []
-    usable = usable_cores()
-    return [usable[i % len(usable)] for i in range(workers)]
+    return [core for [core] in core_slots(workers, 1)]  # as `dpsac sweep` gives its runs theirs
 
 
 def has_policy(directory: Path) -> bool:
