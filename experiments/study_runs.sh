@@ -83,6 +83,7 @@ keep() {
       -- "${paths[@]}" || echo "study: could not commit the records now; the next pass will" >&2
   fi
 }
+mkdir -p "$STUDY_ROOT/runs"
 # the sweep would resume a diverged run as it resumes a failed one: each is held locked while the sweep runs
 keep
 mkdir -p "$STUDY_ROOT/runs/_sweep/locks"
