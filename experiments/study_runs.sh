@@ -67,6 +67,7 @@ PY
 keep_runs="$STUDY_ROOT/code/experiments/keep_runs.py"
 [ -f "$keep_runs" ] || keep_runs="$STUDY_ROOT/code/benchmarks/keep_runs.py"  # where older commits have it
 keep() {
+  compgen -G "$STUDY_ROOT/runs/*/*/seed_*/eval.csv" >/dev/null || return 0  # nothing evaluated yet
   "$PY" "$keep_runs" "$STUDY_ROOT/runs" "$RECORDS" >/dev/null
   local name
   for name in $(diverged_runs); do  # keep_runs keeps finished runs only: these go apart, for the plan's rule
