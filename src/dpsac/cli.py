@@ -113,6 +113,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="seed of the evaluation environment (default: the run's own evaluation seed)",
     )
+    ev.add_argument(
+        "--env",
+        metavar="ID",
+        help="the task to play (default: the registered Gymnasium id policy.json names); a task made by your own "
+        "code, 'module:Name', is given here: dpsac never imports a module that a file names",
+    )
     ev.add_argument("--json", action="store_true", help="print the result as one JSON object")
     vid = ev.add_argument_group("video (needs pip install 'dpsac[video]' and an offscreen OpenGL, see README)")
     vid.add_argument(

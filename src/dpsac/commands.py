@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 from typing import Any
 
 from dpsac.config import Config, ConfigError
@@ -45,16 +46,19 @@ def cmd_train(ns: argparse.Namespace, cfg: Config) -> int:
 def cmd_eval(ns: argparse.Namespace) -> int:
     import numpy as np
 
-    from dpsac.envs import _make_raw, check_spaces
+    from dpsac.envs import _make_raw, check_spaces, task_from_file
     from dpsac.evaluate import eval_seed, run_episodes
     from dpsac.policy import load_policy
 
     if ns.episodes <= 0:
         raise ConfigError(f"episodes={ns.episodes} is invalid: must be a positive integer")
+    if ns.seed is not None and ns.seed < 0:
+        raise ConfigError(f"seed={ns.seed} is invalid: must be an integer >= 0")
     if not ns.run_dir.is_dir():
         raise ConfigError(f"run_dir={str(ns.run_dir)!r} is invalid: not a directory")
     policy = load_policy(ns.run_dir)
-    env_id = policy.meta["env"]
+    # the task is the user's (--env) or a registered id the policy names: never a module a file names
+    env_id = ns.env or task_from_file(policy.meta["env"], repr(str(ns.run_dir / "policy.json")))
     if ns.video is not None:
         from dpsac import video
 
@@ -65,11 +69,7 @@ def cmd_eval(ns: argparse.Namespace) -> int:
     spaces = check_spaces(env_id, env)
     if (spaces.obs_dim, spaces.act_dim) != (policy.meta["obs_dim"], policy.meta["act_dim"]):
         raise ConfigError(f"the policy in {str(ns.run_dir)!r} does not fit {env_id}'s spaces")
-    seed = ns.seed
-    if seed is None:
-        cfg_path = ns.run_dir / "config.json"
-        run_seed = json.loads(cfg_path.read_text())["config"]["seed"] if cfg_path.exists() else 0
-        seed = eval_seed(run_seed)
+    seed = eval_seed(run_seed(ns.run_dir)) if ns.seed is None else ns.seed
     if ns.video is not None:
         with video.record(env, ns.video) as recorder:
             returns, lengths = run_episodes(policy, recorder, ns.episodes, seed)
@@ -98,6 +98,22 @@ def cmd_eval(ns: argparse.Namespace) -> int:
         if ns.video is not None:
             print(f"video: {ns.video} ({recorder.frames} frames)")
     return 0
+
+
+def run_seed(run_dir: Path) -> int:
+    """The seed a run trained with, from its config.json (0 where it has none, as a bare policy folder)."""
+    from dpsac.runs import read_json
+
+    path = run_dir / "config.json"
+    if not path.exists():
+        return 0
+    try:
+        seed = read_json(path)["config"]["seed"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ConfigError(f"{str(path)!r} is damaged ({type(e).__name__}: {e}): give the evaluation --seed") from e
+    if not (isinstance(seed, int) and not isinstance(seed, bool) and seed >= 0):
+        raise ConfigError(f"{str(path)!r} is damaged: its seed is {seed!r}, not an integer >= 0")
+    return seed
 
 
 def cmd_export(ns: argparse.Namespace) -> int:

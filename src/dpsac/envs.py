@@ -49,6 +49,23 @@ class Spaces:
         }
 
 
+def task_from_file(env_id: object, origin: str) -> str:
+    """A task id read from a file (a policy's description, a run's config): a registered Gymnasium id alone.
+
+    'module:Name' would import the module the file names, so a file that ships code beside it would run it;
+    such a task is given by the user, on the command line, never taken from the file.
+    """
+    if not (isinstance(env_id, str) and env_id):
+        raise ConfigError(f"{origin} names no task (env={env_id!r}): give one with --env")
+    if ":" in env_id:
+        module = env_id.partition(":")[0]
+        raise ConfigError(
+            f"{origin} names env={env_id!r}, a task made by importing the module {module!r}; dpsac imports "
+            f"nothing that a file names: if you trust that module, give the task yourself with --env {env_id}"
+        )
+    return env_id
+
+
 def _make_raw(env_id: str, **kwargs: Any) -> gym.Env:
     """``gym.make`` with clear errors; accepts 'module:EnvId' (import, then make) and 'module:Class'."""
     if ":" in env_id:

@@ -7,7 +7,9 @@ Actions come out in the task's own units (rescaled from [-1, 1] to its bounds).
 
 from __future__ import annotations
 
+import hashlib
 import json
+import logging
 import math
 import shutil
 from collections.abc import Mapping, Sequence
@@ -26,23 +28,36 @@ if TYPE_CHECKING:
     from dpsac.envs import Spaces
 
 FORMAT = "dpsac-policy"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: the description carries the arrays' sha256; 1 (no digest) still loads, with a warning
 _LOG_2PI = math.log(2.0 * math.pi)
+KINDS = ("squashed_gaussian", "deterministic")
+log = logging.getLogger(__name__)
 
 
 def _sibling(stem: Path, suffix: str) -> Path:
     return stem.with_name(stem.name + suffix)
 
 
+def arrays_sha256(arrays: Mapping[str, np.ndarray]) -> str:
+    """The digest of a policy's arrays: each name, dtype, shape and bytes, in name order."""
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(f"{name}|{a.dtype.str}|{list(a.shape)}|".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
 def write_policy(stem: Path, layers: Sequence[Mapping[str, np.ndarray]], meta: dict[str, Any]) -> None:
     """Write ``<stem>.safetensors`` + ``<stem>.json``.
 
-    The JSON also goes into the safetensors header, so that the .safetensors file alone is self-contained.
+    The JSON also goes into the safetensors header, so that the .safetensors file alone is self-contained; both
+    carry the arrays' sha256, which ``load_policy`` checks.
     """
     from dpsac.runs.files import atomic_write_json
 
     arrays = {f"layers.{i}.{k}": np.ascontiguousarray(v) for i, layer in enumerate(layers) for k, v in layer.items()}
-    full = {"format": FORMAT, "format_version": FORMAT_VERSION, **meta}
+    full = {"format": FORMAT, "format_version": FORMAT_VERSION, **meta, "sha256": arrays_sha256(arrays)}
     tmp = _sibling(stem.with_name("." + stem.name), ".safetensors.tmp")
     save_file(arrays, str(tmp), metadata={FORMAT: json.dumps(full)})
     atomic_write_json(_sibling(stem, ".json"), full)
@@ -158,7 +173,9 @@ def load_policy(path: str | Path) -> Policy:
     pair ``<name>.safetensors`` + ``<name>.json`` (such as ``dpsac export --format safetensors`` writes).
 
     A .safetensors file without its JSON still loads: its header carries the same description. Nothing is
-    unpickled: the arrays are read through safetensors, the description through JSON.
+    unpickled or imported: the arrays are read through safetensors, the description through JSON, and both are
+    checked (the arrays against the description's sha256, every field of the description against what a
+    policy can be) before anything runs.
 
     Args:
         path: a run directory, or a policy file of either kind.
@@ -167,7 +184,7 @@ def load_policy(path: str | Path) -> Policy:
         The policy, callable on observations: ``load_policy(run_dir)(obs)``.
 
     Raises:
-        ConfigError: no policy there (a run not finished yet), or a file that is not a readable dpsac policy;
+        ConfigError: no policy there (a run not finished yet), or a file that is not an intact dpsac policy;
             one line naming the path.
     """
     p = Path(path)
@@ -181,6 +198,8 @@ def load_policy(path: str | Path) -> Policy:
 
 
 def _load_policy(p: Path) -> Policy:
+    if not p.exists():
+        raise ConfigError(f"{str(p)!r} does not exist: give a run directory or a policy file")
     stem = p / "policy" if p.is_dir() else p.with_suffix("")
     meta_path, arrays_path = _sibling(stem, ".json"), _sibling(stem, ".safetensors")
     if not arrays_path.exists():
@@ -188,16 +207,94 @@ def _load_policy(p: Path) -> Policy:
             raise ConfigError(f"{str(p)!r} holds no policy.json + policy.safetensors (has the run finished?)")
         raise ConfigError(f"{str(arrays_path)!r} does not exist")
     if meta_path.exists():
-        meta = json.loads(meta_path.read_text())
+        meta = json.loads(meta_path.read_bytes().decode())
     else:
         with safe_open(str(arrays_path), "numpy") as f:
             header = (f.metadata() or {}).get(FORMAT)
         if header is None:
             raise ConfigError(f"{str(arrays_path)!r} has no {meta_path.name} beside it and no description inside")
         meta, meta_path = json.loads(header), arrays_path
-    if meta.get("format") != FORMAT or meta.get("format_version") != FORMAT_VERSION:
-        raise ConfigError(f"{str(meta_path)!r} is not a {FORMAT} v{FORMAT_VERSION} file")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT or meta.get("format_version") not in (1, 2):
+        raise ConfigError(f"{str(meta_path)!r} is not a {FORMAT} file (format_version 1 or 2)")
     arrays = load_file(str(arrays_path))
-    n = len({k.split(".")[1] for k in arrays})
-    layers = [(arrays[f"layers.{i}.w"], arrays[f"layers.{i}.b"]) for i in range(n)]
-    return Policy(layers=layers, meta=meta)
+    if meta["format_version"] == 1:
+        log.warning("%s carries no checksum (a policy file older than dpsac's format 2): its arrays are unchecked", p)
+    elif arrays_sha256(arrays) != meta.get("sha256"):
+        raise ConfigError(
+            f"{str(arrays_path)!r} is damaged: its arrays do not match the sha256 in {str(meta_path)!r}; "
+            "refusing to play it (copy the run's policy files again)"
+        )
+    return Policy(layers=_check_layers(arrays, _check_meta(meta, meta_path), arrays_path), meta=meta)
+
+
+def _check_meta(meta: dict[str, Any], path: Path) -> dict[str, Any]:
+    """Every field a policy is run by, checked against what it can be: a foreign file is one line, not a
+    traceback from the middle of an episode."""
+    from dpsac.config import ALGOS, SELECTS
+
+    def bad(field: str, allowed: str) -> ConfigError:
+        value = meta.get(field, "<missing>")
+        return ConfigError(f"{str(path)!r} is not a usable dpsac policy: {field}={value!r}; it must be {allowed}")
+
+    def count(field: str) -> int:
+        v = meta.get(field)
+        if not (isinstance(v, int) and not isinstance(v, bool) and v > 0):
+            raise bad(field, "a positive integer")
+        return v
+
+    if meta.get("algo") not in ALGOS:
+        raise bad("algo", f"one of {', '.join(ALGOS)}")
+    if not (isinstance(meta.get("env"), str) and meta["env"]):
+        raise bad("env", "the task's Gymnasium id")
+    if meta.get("kind") not in KINDS:
+        raise bad("kind", f"one of {', '.join(KINDS)}")
+    count("obs_dim")
+    act_dim, n_members = count("act_dim"), count("n_members")
+    for field in ("act_low", "act_high"):
+        v = meta.get(field)
+        if not (isinstance(v, list) and len(v) == act_dim and all(_finite(x) for x in v)):
+            raise bad(field, f"a list of {act_dim} finite numbers")
+    bounds = meta.get("log_std_bounds")
+    if meta["kind"] == "squashed_gaussian":
+        if not (isinstance(bounds, list) and len(bounds) == 2 and all(_finite(x) for x in bounds)):
+            raise bad("log_std_bounds", "two finite numbers")
+        if meta.get("select") not in SELECTS:
+            raise bad("select", f"one of {', '.join(SELECTS)}")
+        members = [str(k) for k in range(1, n_members + 1)]
+        if meta.get("eval_policy") not in ("select", *members):
+            raise bad("eval_policy", f"one of select, {', '.join(members)}")
+    elif n_members != 1:
+        raise bad("n_members", "1 for a deterministic policy")
+    if meta.get("step") is not None and not (isinstance(meta["step"], int) and not isinstance(meta["step"], bool)):
+        raise bad("step", "an integer")
+    return meta
+
+
+def _finite(x: object) -> bool:
+    return isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x)
+
+
+def _check_layers(
+    arrays: Mapping[str, np.ndarray], meta: Mapping[str, Any], path: Path
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """The layers as (w [K, in, out], b [K, out]), each fitting the last and the description's sizes."""
+    n = len(arrays) // 2
+    names = {f"layers.{i}.{k}" for i in range(n) for k in ("w", "b")}
+    if n == 0 or set(arrays) != names:
+        raise ConfigError(f"{str(path)!r} is not a usable dpsac policy: arrays {sorted(arrays)[:6]}, not layers.I.w/b")
+    out_dim = meta["act_dim"] * (2 if meta["kind"] == "squashed_gaussian" else 1)
+    layers, width = [], meta["obs_dim"]
+    for i in range(n):
+        w, b = arrays[f"layers.{i}.w"], arrays[f"layers.{i}.b"]
+        ok = w.ndim == 3 and b.ndim == 2 and w.shape[0] == b.shape[0] == meta["n_members"] and w.shape[1] == width
+        ok = ok and b.shape[1] == w.shape[2] and w.dtype.kind == "f" and b.dtype.kind == "f"
+        if not ok:
+            raise ConfigError(
+                f"{str(path)!r} is not a usable dpsac policy: layer {i} has shapes {w.shape} and {b.shape}, which do "
+                f"not fit {meta['n_members']} members taking {width} inputs"
+            )
+        layers.append((w, b))
+        width = w.shape[2]
+    if width != out_dim:
+        raise ConfigError(f"{str(path)!r} is not a usable dpsac policy: {width} outputs for act_dim={meta['act_dim']}")
+    return layers
