@@ -44,6 +44,31 @@ def _corrupt_policy(tmp: Path, run: Path) -> str:
     return str(d)
 
 
+def _config(tmp: Path, run: Path, text: str, name: str) -> str:
+    """A copy of the run whose config.json holds ``text``."""
+    d = tmp / name
+    shutil.copytree(run, d)
+    (d / "config.json").write_text(text)
+    return str(d)
+
+
+def _truncated_config(tmp: Path, run: Path) -> str:
+    return _config(tmp, run, '{"config": {"seed": 0, "env"', "truncated-config")
+
+
+def _config_without_config(tmp: Path, run: Path) -> str:
+    return _config(tmp, run, '{"versions": {}}', "no-config")
+
+
+def _no_env_policy(tmp: Path, run: Path) -> str:
+    d = tmp / "no-env"
+    shutil.copytree(run, d)
+    meta = json.loads((d / "policy.json").read_text())
+    del meta["env"]
+    (d / "policy.json").write_text(json.dumps(meta))
+    return str(d)
+
+
 def _empty_runs(tmp: Path, run: Path) -> str:
     (tmp / "empty").mkdir()
     return str(tmp / "empty")
@@ -83,6 +108,7 @@ MATRIX: list[tuple[list[str], str]] = [
     (["train", "--algo", "sac", "--n-policies", "2"], "n_policies=2 is invalid: must be 1 for sac"),
     (["train", "--algo", "sac", "--eval-policy", "2"], "eval_policy='2' is invalid"),
     (["train", "--resume", "--overwrite"], "--resume and --overwrite conflict"),
+    (["train", "--out", ""], "out='' is invalid: must be a directory path"),
     (["train", "--algo", "ppo"], "argument --algo: invalid choice: 'ppo'"),
     (["train", "--batch-size", "many"], "argument --batch-size: invalid int value: 'many'"),
     (["train", "--out", "{a_file}"], "is not a writable directory"),
@@ -101,11 +127,24 @@ MATRIX: list[tuple[list[str], str]] = [
     (["eval", "{toy_run}", "--episodes", "0"], "episodes=0 is invalid: must be a positive integer"),
     (["eval", "{foreign_policy}"], "does not fit Hopper-v5"),
     (["eval", "{corrupt_policy}"], "is not a readable dpsac policy"),
+    (["eval", "{toy_run}"], "a task made by importing the module 'toy_envs'; dpsac imports nothing that a file"),
+    (["eval", "{toy_run}", "--env", "toy_envs:PointEnv", "--seed", "-1"], "seed=-1 is invalid: must be an integer"),
+    (["eval", "{truncated_config}", "--env", "toy_envs:PointEnv"], "config.json' is damaged (JSONDecodeError"),
+    (["eval", "{config_without_config}", "--env", "toy_envs:PointEnv"], "config.json' is damaged (KeyError"),
+    (["eval", "{no_env_policy}"], "env='<missing>'; it must be the task's Gymnasium id"),
+    # export
+    (["export", "{no_env_policy}", "--out", "{missing}.onnx"], "env='<missing>'; it must be the task's Gymnasium id"),
+    (["export", "{missing}", "--out", "{missing}.onnx"], "missing' does not exist: give a run directory or a policy"),
     # sweep
     (["sweep", *TINY_SWEEP, "--set", "nosuchkey=1"], "unknown configuration key 'nosuchkey'"),
     (["sweep", *TINY_SWEEP, "--set", "batch_size=many"], "batch_size='many' is invalid: must be an integer"),
     (["sweep", *TINY_SWEEP, "--set", "seed=3"], "seed is set by the sweep's --seeds"),
     (["sweep", *TINY_SWEEP, "--workers", "0"], "workers=0 is invalid: must be a positive integer"),
+    (
+        ["sweep", *TINY_SWEEP, "--dry-run", "--variants", "x=tau=9"],
+        "variant 'x': tau=9.0 is invalid: must be in (0, 1]",
+    ),
+    (["sweep", *TINY_SWEEP, "--dry-run", "--variants", "x=hidden=0"], "variant 'x': hidden=[0] is invalid"),
     (["sweep", *TINY_SWEEP, "--population", "0"], "population=0 is invalid: must be a positive integer"),
     (["sweep", "--algos", "sac", "--envs", "Hopper-v5", "--seeds", "-1"], "seed=-1 is invalid"),
     (["sweep", "--algos", "ppo", "--envs", "Hopper-v5", "--seeds", "0"], "invalid choice: 'ppo'"),
@@ -138,6 +177,9 @@ FIXTURES = {
     "a_file": _a_file,
     "foreign_policy": _foreign_policy,
     "corrupt_policy": _corrupt_policy,
+    "truncated_config": _truncated_config,
+    "config_without_config": _config_without_config,
+    "no_env_policy": _no_env_policy,
     "empty_runs": _empty_runs,
 }
 
@@ -178,7 +220,7 @@ def test_bad_input(
 
 def test_the_matrix_is_large() -> None:
     commands = {argv[0] for argv, _ in MATRIX}
-    assert len(MATRIX) >= 25 and commands == {"train", "eval", "sweep", "report", "bench"}
+    assert len(MATRIX) >= 25 and commands == {"train", "eval", "export", "sweep", "report", "bench"}
 
 
 @pytest.mark.parametrize("missing", ["submitit", "sbatch"])
@@ -201,3 +243,13 @@ def test_slurm_without_its_tools_is_one_line(
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and message in err, err
     assert not out.exists()
+
+
+def test_resume_without_a_run_says_it_starts_afresh(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # a restartable script passes --resume every time: its first start goes on, and says so in one line
+    argv = ["train", "--algo", "td3", "--env", "toy_envs:PointEnv", "--total-steps", "200", "--exploration-steps"]
+    argv += ["100", "--eval-every", "200", "--eval-episodes", "1", "--hidden", "8", "8", "--batch-size", "16"]
+    assert main([*argv, "--out", str(tmp_path), "--resume", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "--resume: no run to resume in" in err and "starting from step 0" in err, err
+    assert (tmp_path / "toy_envs_PointEnv" / "td3" / "seed_0" / "policy.json").exists()

@@ -26,6 +26,7 @@ BufferDevice = Literal["auto", "host", "device"]
 
 ALGOS: tuple[str, ...] = get_args(Algo)
 IMPLS: tuple[str, ...] = get_args(Impl)
+SELECTS: tuple[str, ...] = get_args(Select)
 # A label names a directory: no separators, no '.' or '..', nothing a shell must quote.
 LABEL_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 
@@ -242,6 +243,7 @@ def validate(cfg: Config) -> None:
         value = getattr(cfg, name)
         _check(value in allowed, name, value, "one of " + ", ".join(allowed))
     _check(isinstance(cfg.env, str) and cfg.env.strip() != "", "env", cfg.env, "a non-empty Gymnasium id")
+    _check(isinstance(cfg.out, str) and cfg.out.strip() != "", "out", cfg.out, "a directory path (default: runs)")
     _check(
         cfg.label is None or (isinstance(cfg.label, str) and LABEL_PATTERN.fullmatch(cfg.label) is not None),
         "label",

@@ -178,9 +178,9 @@ def plan(
     """The grid as configurations; ConfigError (before anything is written) for bad input.
 
     A preset gives the axes not given. With variants each (algo, variant) pair is one label: the variant's
-    name when there is one algo, else ``<algo>-<name>``. Every run's configuration without its variant's
-    overrides is validated here; a variant's own values are checked when its runs start, so that one bad arm of
-    an ablation fails its runs (recorded) and not the sweep. ``impls``: who trains each configuration (dpsac,
+    name when there is one algo, else ``<algo>-<name>``. Every run's configuration is validated here, with its
+    variant's overrides too: a value that no run could start with (``tau=9``) is bad input for the sweep, named
+    with its variant, before any run is written. ``impls``: who trains each configuration (dpsac,
     or sb3 for Stable-Baselines3's, labelled sb3-<label>). ``population``: how many seeds of one configuration
     a worker trains together (see ``populations``).
     """
@@ -233,6 +233,10 @@ def plan(
                         check_sb3(cfg)
                     if variant is not None:
                         cfg = cfg.replace(**variant.overrides)
+                        try:
+                            resolve(cfg)
+                        except ConfigError as e:
+                            raise ConfigError(f"variant {variant.name!r}: {e}") from None
                     configs.append(cfg)
     return Plan(out_path, tuple(configs), cpus_per_run, population)
 

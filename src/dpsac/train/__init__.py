@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import logging
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -24,6 +25,8 @@ from dpsac.train.lanes import episode_seed
 from dpsac.train.loop import EvalCallback, Trainer
 from dpsac.train.signals import Interrupted, deferred_signals
 from dpsac.train.task_process import check_sendable
+
+log = logging.getLogger(__name__)
 
 
 def train(
@@ -130,6 +133,8 @@ def train_population(
             f"cannot resume this population: seeds {fresh} have no run to resume while the others do; "
             "resume the others alone (--seed K --resume) or start all again with --overwrite"
         )
+    if resume and not any(resuming):  # a restartable script's first start: said, so that a wrong --out shows
+        log.warning("--resume: no run to resume in %s; starting from step 0", ", ".join(map(str, run_dirs)))
     devices.configure_threads(cfgs[0].threads, cfgs[0].device)
     import jax
 
