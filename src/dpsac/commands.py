@@ -15,6 +15,7 @@ EXIT_BAD_INPUT, EXIT_DIVERGED = 2, 3
 
 def cmd_train(ns: argparse.Namespace, cfg: Config) -> int:
     from dpsac.runs import CheckpointWriteError
+    from dpsac.runs.files import WriteError
     from dpsac.train import DivergenceError, Interrupted, train_population
 
     if ns.seeds is not None and getattr(ns, "seed_given", cfg.seed != 0):
@@ -30,7 +31,7 @@ def cmd_train(ns: argparse.Namespace, cfg: Config) -> int:
     except DivergenceError as e:
         print(f"dpsac: {e}", file=sys.stderr)
         return EXIT_DIVERGED
-    except CheckpointWriteError as e:
+    except (CheckpointWriteError, WriteError) as e:  # a full disk, say: the run is resumable once there is room
         print(f"dpsac: {e}", file=sys.stderr)
         return 1
     except Interrupted as e:
