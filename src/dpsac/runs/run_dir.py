@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from dpsac.config import Config, ConfigError
-from dpsac.runs.files import read_json
+from dpsac.runs.files import check_output_dir, read_json
 
 # Keys allowed to differ between a run's config.json and the command that resumes it: they do not change
 # what is computed (device, threads, buffer_device and env_processes change speed, total_steps only where
@@ -26,11 +26,7 @@ def run_dir_for(out: str | os.PathLike[str], cfg: Config) -> Path:
 
 def check_writable(out: Path) -> None:
     """Fail early, before anything is written, if ``out`` cannot hold run directories."""
-    probe = out
-    while not probe.exists():
-        probe = probe.parent
-    if not probe.is_dir() or not os.access(probe, os.W_OK | os.X_OK):
-        raise ConfigError(f"out={str(out)!r} is invalid: {str(probe)!r} is not a writable directory")
+    check_output_dir(out, "out")
 
 
 def config_differences(saved: dict[str, Any], current: dict[str, Any]) -> list[str]:
