@@ -6,20 +6,18 @@ trained; a fresh start (a first start, or one without a checkpoint to resume fro
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
-from dpsac.sweep import SWEEP_DIR
+from dpsac.report.load import read_events
 
 
 def run_events(records: Path, name: str) -> list[dict[str, Any]] | None:
     """The events of run ``name`` (``<env>/<label>/seed_<k>``) in ``records``' sweep log, oldest first; None
-    where the records hold no sweep log (a run trained without a sweep)."""
-    path = records / SWEEP_DIR / "events.jsonl"
-    if not path.exists():
+    where the records hold no sweep log (a run trained without a sweep). A damaged log is a ConfigError."""
+    events = read_events(records)
+    if events is None:
         return None
-    events = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
     return sorted((e for e in events if e.get("run") == name), key=lambda e: str(e["time"]))
 
 
@@ -33,7 +31,7 @@ def stops(records: Path, name: str, checkpoint_every: int) -> list[int]:
     interrupted: int | None = None
     for e in run_events(records, name) or []:
         if e["event"] == "interrupted":
-            interrupted = int(e["step"])
+            interrupted = e.get("step")  # None: stopped before its status recorded a step
         elif e["event"] == "start":
             if e.get("mode") == "resume":
                 reached = int(e["reached"])

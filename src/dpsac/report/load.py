@@ -1,6 +1,9 @@
-"""Reading run directories, the report's only input: config.json, status.json, eval.csv, error.txt.
+"""Reading run directories, the report's only input: config.json, status.json, eval.csv, error.txt, and the
+sweep's events.jsonl.
 
-Nothing here imports the agents or JAX: a report can be made on any machine that has the files.
+Nothing here imports the agents or JAX: a report can be made on any machine that has the files. Each file is
+untrusted input, read as UTF-8 JSON or CSV and never evaluated, and checked for the shape the report reads: a
+damaged or foreign one is one line naming it (ConfigError), never a traceback or a silent guess.
 """
 
 from __future__ import annotations
@@ -19,6 +22,139 @@ import numpy as np
 
 from dpsac.config import ConfigError
 from dpsac.sweep import SWEEP_DIR
+
+# --- record files: UTF-8 text as JSON, JSON lines or CSV; every way one can fail is one line naming it
+
+
+def damaged(path: Path, why: str) -> ConfigError:
+    return ConfigError(f"{path} is damaged: {why}")
+
+
+def read_text(path: Path) -> str:
+    """A record file's text: dpsac writes UTF-8 without NUL bytes, so any other byte is damage."""
+    try:
+        data = path.read_bytes()
+    except OSError as e:
+        raise ConfigError(f"{path} cannot be read: {e.strerror or e}") from None
+    if (nul := data.find(b"\0")) >= 0:
+        raise damaged(path, f"byte {nul} is NUL")
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as e:
+        raise damaged(path, f"byte {e.start} (0x{data[e.start]:02x}) is not UTF-8 text") from None
+
+
+def _loads(text: str) -> Any:
+    """The JSON value of ``text``; ValueError saying where it is not JSON."""
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as e:
+        raise ValueError(f"not JSON ({e.msg}: line {e.lineno} column {e.colno})") from None
+    except RecursionError:
+        raise ValueError("not JSON (nested too deeply)") from None
+
+
+def read_json_file(path: Path) -> Any:
+    try:
+        return _loads(read_text(path))
+    except ValueError as e:
+        raise damaged(path, str(e)) from None
+
+
+# JSON's kinds of value, in words; bool before int, since a bool is an int to Python
+_NAMES: dict[type, str] = {
+    bool: "true or false",
+    int: "an integer",
+    float: "a number",
+    str: "a string",
+    list: "a list",
+    dict: "an object",
+}
+
+
+def _kind(value: Any) -> str:
+    return next((name for t, name in _NAMES.items() if isinstance(value, t)), "null")
+
+
+def json_field(obj: Any, key: str, kind: type, path: Path, *, required: bool = False, where: str = "it") -> Any:
+    """``obj[key]`` where it is a ``kind`` (a dotted key goes through nested objects: "config.seed"); None where it
+    is absent or null and not ``required``; anything else: ``path`` is damaged. A bool is no int, an int is a
+    float. ``where`` names ``obj`` in the message ("line 5")."""
+    owner = "its" if where == "it" else f"{where}'s"
+    value, walked = obj, ""
+    for part in key.split("."):
+        if not isinstance(value, dict):
+            what = f"{owner} {walked}" if walked else where
+            raise damaged(path, f"{what} is {_kind(value)}, not an object")
+        walked = f"{walked}.{part}" if walked else part
+        value = value.get(part)
+        if value is None:
+            if required:
+                raise damaged(path, f"{where} has no {key}")
+            return None
+    if kind is float and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
+        raise damaged(path, f"{owner} {key} is {_kind(value)}, not {_NAMES[kind]}")
+    return value
+
+
+def json_strings(obj: Any, key: str, path: Path, *, where: str = "it") -> list[str] | None:
+    """``obj[key]`` where it is a list of strings, None where absent; anything else: ``path`` is damaged."""
+    items = json_field(obj, key, list, path, where=where)
+    if items is not None and not all(isinstance(x, str) for x in items):
+        owner = "its" if where == "it" else f"{where}'s"
+        raise damaged(path, f"{owner} {key} holds {_kind(next(x for x in items if not isinstance(x, str)))}")
+    return items
+
+
+def read_json_object(path: Path) -> dict[str, Any]:
+    obj = read_json_file(path)
+    if not isinstance(obj, dict):
+        raise damaged(path, f"it is {_kind(obj)}, not an object")
+    return obj
+
+
+@dataclass(frozen=True)
+class Table:
+    """A CSV record as read: its header and its rows, each with its line number."""
+
+    header: list[str]
+    rows: list[tuple[int, list[str]]]  # (line number, cells) of each non-blank line after the header
+    open_line: int | None  # the last line's number where no newline ends it: a row being written, maybe torn
+
+
+def read_table(path: Path, columns: Sequence[str]) -> Table:
+    """``path`` as dpsac's CSV logs write it, whose header holds ``columns``; a row of another length than the
+    header's is damage, but for an open last line (``Table.open_line``), which its reader judges."""
+    text = read_text(path)
+    if not text:
+        raise damaged(path, "it is empty, without even its header")
+    lines = text.split("\n")
+    if lines[-1] == "":
+        lines.pop()  # the newline that ends the last row
+        open_line = None
+    else:
+        open_line = len(lines)
+    try:
+        parsed = list(csv.reader(lines))
+    except csv.Error as e:
+        raise damaged(path, f"not CSV ({e})") from None
+    header = parsed[0]
+    missing = [c for c in columns if c not in header]
+    if missing:
+        raise damaged(path, f"its header has no {', '.join(missing)} column{'s' * (len(missing) > 1)}")
+    rows = []
+    for n, cells in enumerate(parsed[1:], start=2):
+        if not cells:
+            continue  # a blank line holds no row
+        if len(cells) != len(header) and n != open_line:
+            raise damaged(path, f"line {n} has {len(cells)} cells where its header has {len(header)}")
+        rows.append((n, cells))
+    return Table(header, rows, open_line)
+
+
+# --- a run's files
 
 
 @dataclass(frozen=True)
@@ -48,12 +184,35 @@ class RunData:
         return self.state == "done" and (self.total_steps is None or self.step >= self.total_steps)
 
 
-def _read_json(path: Path) -> dict[str, Any]:
-    try:
-        obj = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return {}
-    return obj if isinstance(obj, dict) else {}
+def read_config(path: Path) -> dict[str, Any] | None:
+    """A run's config.json, None where it has none; one without the configuration and versions the report reads
+    (or with a value of another kind) is damaged, so that no run is judged without its provenance."""
+    if not path.exists():
+        return None
+    d = read_json_object(path)
+    for key, kind in (("config.env", str), ("config.algo", str), ("config.seed", int), ("config.total_steps", int)):
+        json_field(d, key, kind, path, required=True)
+    for pkg in json_field(d, "versions", dict, path, required=True):
+        json_field(d, f"versions.{pkg}", str, path)  # null: not installed
+    json_field(d, "git_commit", str, path)
+    for key, kind in (("cpu", str), ("cpu_count", int), ("jax_backend", str)):
+        json_field(d, f"hardware.{key}", kind, path)
+    json_strings(d, "hardware.cpu_isa", path)
+    json_strings(d, "hardware.accelerators", path)
+    json_field(d, "lock.sha256", str, path, required=d.get("lock") is not None)  # null: no lock installed it
+    return d
+
+
+def read_status(path: Path) -> dict[str, Any] | None:
+    """A run's status.json, None where it has none; one of another shape is damaged."""
+    if not path.exists():
+        return None
+    d = read_json_object(path)
+    json_field(d, "state", str, path, required=True)
+    json_field(d, "step", int, path, required=True)
+    json_field(d, "total_steps", int, path)
+    json_field(d, "train_time_s", float, path)
+    return d
 
 
 @dataclass(frozen=True)
@@ -66,36 +225,40 @@ class EvalCurve:
     problems: list[str]
 
 
-def _number(text: str) -> float:
-    return float(text) if text != "" else math.nan
+def _number(column: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise ValueError(f"its {column} {text!r} is not a number") from None
+
+
+def _step(text: str) -> int:
+    value = _number("step", text)
+    if not value.is_integer() or not 0 <= value <= 2**53:  # NaN and infinities are not integers either
+        raise ValueError(f"its step {text!r} is not a step")
+    return int(value)
 
 
 def read_eval_csv(path: Path) -> EvalCurve:
     """A torn last row (a run being written) is skipped and said; a step that appears twice keeps its last row
-    and is said too."""
+    and is said too; any other row that is not numbers where numbers go is damage (ConfigError)."""
     problems: list[str] = []
-    empty = EvalCurve(np.zeros(0, np.int64), np.zeros(0), {}, problems)
     if not path.exists():
-        return empty
-    with open(path, newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        return empty
-    header = rows[0]
-    if "step" not in header or "return_mean" not in header:
-        problems.append(f"{path} has no step/return_mean columns; ignored")
-        return empty
-    i_step, i_ret = header.index("step"), header.index("return_mean")
-    bias_cols = {name: i for i, name in enumerate(header) if name.startswith("bias")}
+        return EvalCurve(np.zeros(0, np.int64), np.zeros(0), {}, problems)
+    table = read_table(path, ("step", "return_mean"))
+    i_step, i_ret = table.header.index("step"), table.header.index("return_mean")
+    bias_cols = {name: i for i, name in enumerate(table.header) if name.startswith("bias")}
     by_step: dict[int, tuple[float, dict[str, float]]] = {}
     repeated: list[int] = []
-    for n, row in enumerate(rows[1:], start=2):
+    for n, row in table.rows:
         try:
-            if len(row) != len(header):
-                raise ValueError
-            step, ret = int(float(row[i_step])), float(row[i_ret])
-            extra = {name: _number(row[i]) for name, i in bias_cols.items()}
-        except ValueError:
+            if len(row) != len(table.header):
+                raise ValueError(f"has {len(row)} cells where its header has {len(table.header)}")
+            step, ret = _step(row[i_step]), _number("return_mean", row[i_ret])
+            extra = {name: _number(name, row[i]) if row[i] != "" else math.nan for name, i in bias_cols.items()}
+        except ValueError as e:
+            if n != table.open_line:
+                raise damaged(path, f"line {n}: {e}") from None
             problems.append(f"{path} line {n} is incomplete or unreadable; skipped")
             continue
         if step in by_step:
@@ -110,8 +273,8 @@ def read_eval_csv(path: Path) -> EvalCurve:
 
 
 def read_run(path: Path, root: Path) -> RunData:
-    cfg = _read_json(path / "config.json").get("config", {})
-    status = _read_json(path / "status.json")
+    cfg = (read_config(path / "config.json") or {}).get("config", {})
+    status = read_status(path / "status.json") or {}
     rel = path.relative_to(root).parts  # (<env>, <label>, seed_<k>)
     label = rel[1]
     seed_text = rel[2].removeprefix("seed_")
@@ -121,7 +284,7 @@ def read_run(path: Path, root: Path) -> RunData:
         state = "failed"
     curve = read_eval_csv(path / "eval.csv")
     steps = curve.steps
-    total = status.get("total_steps", cfg.get("total_steps"))
+    total = status.get("total_steps") or cfg.get("total_steps")
     return RunData(
         env=str(cfg.get("env", rel[0])),
         label=label,
@@ -161,6 +324,52 @@ def load_runs(root: str | Path) -> list[RunData]:
     return found
 
 
+# the fields of the sweep's events that their readers use, by event: (key, kind, required)
+EVENT_FIELDS: dict[str, tuple[tuple[str, type, bool], ...]] = {
+    "sweep-start": (("sweep", str, True),),
+    "sweep-end": (("sweep", str, True),),
+    "start": (("run", str, True), ("mode", str, False), ("reached", int, False)),
+    "interrupted": (("run", str, True), ("step", int, False)),
+}
+
+
+def read_events(root: Path) -> list[dict[str, Any]] | None:
+    """The sweep's events.jsonl under the runs tree ``root``, in its order; None where there is none.
+
+    An open last line (no newline: a sweep writing it) that is not JSON is left out; any other line that is not
+    an event, with the fields its readers use of their kinds, is damage.
+    """
+    path = root / SWEEP_DIR / "events.jsonl"
+    if not path.exists():
+        return None
+    text = read_text(path)
+    lines = text.split("\n")
+    events = []
+    for n, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            e = _loads(line)
+        except ValueError as err:
+            if n == len(lines):  # the last line, with no newline after it: torn as it was written
+                continue
+            raise damaged(path, f"line {n} is {err}") from None
+        where = f"line {n}"
+        if not isinstance(e, dict):
+            raise damaged(path, f"{where} is {_kind(e)}, not an object")
+        kind = json_field(e, "event", str, path, required=True, where=where)
+        json_field(e, "time", str, path, required=True, where=where)
+        json_field(e, "run", str, path, where=where)
+        for key, of, required in EVENT_FIELDS.get(kind, ()):
+            json_field(e, key, of, path, required=required, where=where)
+        if kind == "start" and e.get("mode") == "resume":
+            json_field(e, "reached", int, path, required=True, where=where)
+        if kind == "sweep-start":
+            json_strings(e, "argv", path, where=where)
+        events.append(e)
+    return events
+
+
 def _counted(n: Counter[str]) -> str:
     return ", ".join(f"{k} ({v} run{'s' * (v != 1)})" for k, v in sorted(n.items()))
 
@@ -186,7 +395,7 @@ def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any
     locks: Counter[str] = Counter()
     train_s = 0.0
     for r in found:
-        d = _read_json(r.path / "config.json")
+        d = read_config(r.path / "config.json") or {}
         if d.get("git_commit"):
             commits.add(str(d["git_commit"]))
         if d.get("versions", {}).get("dpsac"):
@@ -201,7 +410,7 @@ def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any
             cpus[f"{hw.get('cpu')} ({isa})" + (f" with {accelerators}" if accelerators else "")] += 1
         lock = d.get("lock")
         locks[str(lock["sha256"])[:12] if lock else "no lock"] += 1
-        train_s += float(_read_json(r.path / "status.json").get("train_time_s") or 0.0)
+        train_s += float((read_status(r.path / "status.json") or {}).get("train_time_s") or 0.0)
     warnings = [
         f"the runs were made under different {pkg} versions: {_counted(n)}" for pkg, n in packages.items() if len(n) > 1
     ]
@@ -213,17 +422,11 @@ def read_provenance(root: str | Path, found: Sequence[RunData]) -> dict[str, Any
             "versions on the same kind of CPU"
         )
     sweeps: dict[str, dict[str, Any]] = {}
-    events = Path(root) / SWEEP_DIR / "events.jsonl"
-    lines = events.read_text().splitlines() if events.exists() else []
-    for line in lines:
-        try:
-            e = json.loads(line)
-        except ValueError:
-            continue
-        if e.get("event") == "sweep-start":
-            sweeps[e["sweep"]] = {"id": e["sweep"], "argv": e.get("argv"), "start": e.get("time"), "end": None}
-        elif e.get("event") == "sweep-end" and e.get("sweep") in sweeps:
-            sweeps[e["sweep"]]["end"] = e.get("time")
+    for e in read_events(Path(root)) or []:
+        if e["event"] == "sweep-start":
+            sweeps[e["sweep"]] = {"id": e["sweep"], "argv": e.get("argv"), "start": e["time"], "end": None}
+        elif e["event"] == "sweep-end" and e["sweep"] in sweeps:
+            sweeps[e["sweep"]]["end"] = e["time"]
     for s in sweeps.values():
         start, end = _parse_time(s["start"]), _parse_time(s["end"])
         s["wall_s"] = (end - start).total_seconds() if start and end else None  # None: running, or killed

@@ -4,15 +4,21 @@ more rows, such as those a resume adds)."""
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
+
+from dpsac.report.load import read_table
 
 CLOCKS = {"eval.csv": ("wall_time",), "progress.csv": ("wall_time", "sps")}  # the columns that may differ
 
 
 def _rows(path: Path, clocks: tuple[str, ...]) -> dict[str, dict[str, str]]:
-    with open(path, newline="") as f:
-        return {r["step"]: {k: v for k, v in r.items() if k not in clocks} for r in csv.DictReader(f)}
+    """Each row by its step, less the clocks; a damaged file is a ConfigError naming it."""
+    table = read_table(path, ("step",))
+    keep = [(i, c) for i, c in enumerate(table.header) if c not in clocks]
+    step = table.header.index("step")
+    # an open last line cut short is a row being written: not a record yet
+    whole = [cells for _, cells in table.rows if len(cells) == len(table.header)]
+    return {cells[step]: {c: cells[i] for i, c in keep} for cells in whole}
 
 
 def first_difference(record: Path, other: Path) -> str | None:
