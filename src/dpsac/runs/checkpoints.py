@@ -17,7 +17,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 from dpsac.config import ConfigError
-from dpsac.runs.files import CSVLog, atomic_write_json, fsync_dir, read_json
+from dpsac.runs.files import CSVLog, atomic_write_json, fsync_dir
 
 log = logging.getLogger("dpsac")
 
@@ -74,18 +74,67 @@ def save_checkpoint(run_dir: Path, arrays: dict[str, np.ndarray], meta: dict[str
     fsync_dir(run_dir)
 
 
+class _Unusable(ValueError):
+    """Why one generation cannot be resumed from: its message names the file, ``short`` says it within the
+    generation (for a list of them)."""
+
+    def __init__(self, message: str, short: str) -> None:
+        super().__init__(message)
+        self.short = short
+
+
+def _damaged(path: Path, why: str) -> _Unusable:
+    return _Unusable(f"{path} {why}", f"{path.name} {why}")
+
+
+def _reason(e: OSError) -> str:
+    return e.strerror or str(e)
+
+
+def _read_envelope(path: Path) -> dict[str, Any]:
+    """The meta.json of the generation ``path``, its metadata checked against its digest and for the clock's
+    counters; _Unusable naming the file where it is not what ``save_checkpoint`` wrote."""
+    meta_path = path / "meta.json"
+    try:
+        envelope = json.loads(meta_path.read_bytes())
+    except FileNotFoundError:
+        raise _damaged(meta_path, "is missing") from None
+    except OSError as e:
+        raise _damaged(meta_path, f"cannot be read ({_reason(e)})") from None
+    except (ValueError, RecursionError) as e:  # JSON's errors, and bytes that are no text, are ValueErrors
+        raise _damaged(meta_path, f"is damaged: not JSON ({e})") from None
+    meta = envelope.get("meta") if isinstance(envelope, dict) else None
+    if not isinstance(meta, dict):
+        raise _damaged(meta_path, "is not a dpsac checkpoint's metadata")
+    if _meta_digest(meta) != envelope.get("sha256_meta"):
+        raise _damaged(meta_path, "does not match its checksum")
+    step, train_time, compile_s = meta.get("step"), meta.get("train_time"), meta.get("compile_s")
+    if not (
+        type(step) is int
+        and step >= 0
+        and type(train_time) in (int, float)
+        and (compile_s is None or type(compile_s) in (int, float))
+    ):
+        raise _damaged(meta_path, "lacks the clock's step, train_time or compile_s")
+    return envelope
+
+
 def _read_checkpoint(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """Arrays through safetensors, metadata through JSON: reading a checkpoint cannot run code."""
-    envelope = read_json(path / "meta.json")
-    if not isinstance(envelope, dict) or not isinstance(envelope.get("meta"), dict):
-        raise ValueError(f"{path / 'meta.json'} is not a dpsac checkpoint's metadata")
-    meta = envelope["meta"]
-    if _meta_digest(meta) != envelope.get("sha256_meta"):
-        raise ValueError(f"{path / 'meta.json'} does not match its checksum")
+    envelope = _read_envelope(path)
     state_path = path / "state.safetensors"
-    if _sha256(state_path) != envelope.get("sha256_state"):
-        raise ValueError(f"{state_path} does not match its checksum")
-    return load_file(str(state_path)), meta
+    try:
+        digest = _sha256(state_path)
+    except FileNotFoundError:
+        raise _damaged(state_path, "is missing") from None
+    except OSError as e:
+        raise _damaged(state_path, f"cannot be read ({_reason(e)})") from None
+    if digest != envelope.get("sha256_state"):
+        raise _damaged(state_path, "does not match its checksum")
+    try:
+        return load_file(str(state_path)), envelope["meta"]
+    except (OSError, SafetensorError) as e:  # a file its checksum was made for, but not arrays
+        raise _damaged(state_path, f"is not a safetensors file ({e})") from None
 
 
 def find_checkpoint(run_dir: Path) -> Path | None:
@@ -96,11 +145,12 @@ def find_checkpoint(run_dir: Path) -> Path | None:
 
 
 def checkpoint_steps(run_dir: Path) -> list[int]:
-    """The steps of the generations on disk, newest first, as their metadata says (not yet verified)."""
+    """The steps of the generations on disk whose metadata is intact, newest first (their arrays not yet
+    verified)."""
     steps = []
     for name in (CHECKPOINT, CHECKPOINT_PREV):
-        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
-            steps.append(int(read_json(run_dir / name / "meta.json")["meta"]["step"]))
+        with contextlib.suppress(_Unusable):
+            steps.append(int(_read_envelope(run_dir / name)["meta"]["step"]))
     return steps
 
 
@@ -110,29 +160,53 @@ def resumable_steps(held: Sequence[int]) -> set[int]:
     return set(held) | ({0} if len(held) < 2 else set())
 
 
+def _status_step(run_dir: Path) -> int | None:
+    """The step the run's status.json says it reached; None where it says none (it only adds to a message)."""
+    try:
+        status = json.loads((run_dir / "status.json").read_bytes())
+    except (OSError, ValueError, RecursionError):
+        return None
+    step = status.get("step") if isinstance(status, dict) else None
+    return step if type(step) is int else None
+
+
+def _newest_missing(run_dir: Path) -> _Unusable:
+    """checkpoint/ gone while checkpoint.prev/ is there: only a rotation makes checkpoint.prev, out of the
+    newer checkpoint, so the run's newest is lost (deleted, or a kill between the rotation's two renames)."""
+    step = _status_step(run_dir)
+    reached = f" (its status.json had reached step {step})" if step is not None else ""
+    return _Unusable(f"{run_dir / CHECKPOINT}, the run's newest checkpoint, is missing{reached}", f"missing{reached}")
+
+
 def load_checkpoint(run_dir: Path, step: int | None = None) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """The newest valid checkpoint (at ``step``, if given); a corrupt one falls back to the one before, with a warning.
+    """The newest valid checkpoint (at ``step``, if given); a corrupt or missing one falls back to the one before,
+    with a warning that names what is wrong with it and the step the run resumes from.
 
     A population resumes all its seeds at one step: a kill between two seeds' checkpoint writes leaves
     one seed a generation ahead, and ``step`` picks its previous generation.
     """
-    errors = []
+    errors: list[tuple[str, _Unusable]] = []
     for name in (CHECKPOINT, CHECKPOINT_PREV):
         path = run_dir / name
         if not path.exists():
+            if name == CHECKPOINT and (run_dir / CHECKPOINT_PREV).exists():
+                errors.append((name, _newest_missing(run_dir)))
             continue
         try:
             arrays, meta = _read_checkpoint(path)
-        except (OSError, ValueError, SafetensorError) as e:  # JSON and Unicode errors are ValueErrors
-            errors.append(f"{name}: {e}")
+        except _Unusable as e:
+            errors.append((name, e))
             continue
-        if step is not None and meta.get("step") != step:
+        if step is not None and meta["step"] != step:
             continue
         if errors:
-            log.warning("%s; resuming from %s at step %s instead", errors[0], name, meta.get("step"))
+            log.warning("%s; resuming from %s at step %d instead", errors[0][1], name, meta["step"])
         return arrays, meta
     at = "" if step is None else f" at step {step}"
-    raise ConfigError(f"no valid checkpoint{at} in {str(run_dir)!r}" + (f" ({'; '.join(errors)})" if errors else ""))
+    why = f" ({'; '.join(f'{name}: {e.short}' for name, e in errors)})" if errors else ""
+    raise ConfigError(
+        f"no valid checkpoint{at} in {str(run_dir)!r}{why}; --overwrite starts the run again, from step 0"
+    )
 
 
 # --- pytrees <-> named arrays
@@ -170,7 +244,10 @@ def unflatten_named(template: Any, arrays: dict[str, np.ndarray], prefix: str) -
 def truncate_logs(run_dir: Path, step: int) -> None:
     """Cut eval.csv and progress.csv back to ``step`` (0: header only), where a resumed run goes on from."""
     for name in ("eval.csv", "progress.csv"):
-        CSVLog.truncate_after(run_dir / name, step)
+        try:
+            CSVLog.truncate_after(run_dir / name, step)
+        except (OSError, ValueError, OverflowError) as e:  # bytes that are no text, a step that is no number
+            raise ConfigError(f"cannot resume {str(run_dir)!r}: its {name} is damaged ({e})") from None
 
 
 def population_resume_step(seeds: Sequence[int], run_dirs: Sequence[Path]) -> int | None:
@@ -183,6 +260,8 @@ def population_resume_step(seeds: Sequence[int], run_dirs: Sequence[Path]) -> in
     """
     held = [checkpoint_steps(d) for d in run_dirs]
     if len(run_dirs) == 1:
+        if not held[0] and any((run_dirs[0] / name).exists() for name in (CHECKPOINT, CHECKPOINT_PREV)):
+            load_checkpoint(run_dirs[0])  # checkpoints, none of them intact: raises, saying what is wrong with each
         return held[0][0] if held[0] else None
     common = set.intersection(*map(resumable_steps, held))
     if not common:

@@ -69,11 +69,11 @@ def restore(
                 store.load_lane(i, contents)
             act_keys.append(jnp.asarray(arrays["act_key"]))
             lane.warmup_rng.bit_generator.state = meta["warmup_rng"]
-        except (KeyError, ValueError, TypeError) as e:
+            # the interrupted episode cannot be restored (the simulator's state is not saved): start the next one
+            episode, last_eval = int(meta["episode"]) + 1, meta["last_eval"]
+        except (KeyError, ValueError, TypeError, OverflowError) as e:
             raise ConfigError(f"the checkpoint in {str(lane.run_dir)!r} does not fit this configuration: {e}") from e
-        # the interrupted episode cannot be restored (the simulator's state is not saved): start the next one
-        lane.episode = int(meta["episode"]) + 1
-        lane.last_eval = meta["last_eval"]
+        lane.episode, lane.last_eval = episode, last_eval
         metas.append(meta)
     meta = metas[0]
     clock = runs.Clock(int(meta["step"]), float(meta["train_time"]), meta["compile_s"])
