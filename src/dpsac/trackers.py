@@ -6,12 +6,17 @@ under ``<run_dir>/wandb/`` without a network, for a later ``wandb sync``.
 
 from __future__ import annotations
 
+import contextlib
 import secrets
+import socket
 import sys
+import time
+import types
 from pathlib import Path
 from typing import Any
 
 from dpsac.config import Config
+from dpsac.runs.files import write_error
 
 WANDB_ID_FILE = "wandb_id"  # in <run_dir>/wandb/: a resumed run continues the same W&B run
 # What tensorboardX imports when it can, for what a run never gives it (torch tensors, s3:// and gs:// paths):
@@ -20,10 +25,13 @@ _TENSORBOARDX_OPTIONAL = ("torch", "boto3", "google.cloud.storage")
 
 
 class Trackers:
-    """The ``add_scalar`` / ``flush`` / ``close`` of tensorboardX's SummaryWriter, sent to each tracker."""
+    """The ``add_scalar`` / ``flush`` / ``close`` of tensorboardX's SummaryWriter, sent to each tracker.
+
+    A write of TensorBoard's file that fails (a full disk) raises WriteError, naming it and the free space.
+    """
 
     def __init__(self, cfg: Config, run_dir: Path, purge_step: int | None) -> None:
-        self.tb = _summary_writer_class()(str(run_dir), purge_step=purge_step, flush_secs=30)
+        self.tb = EventFile(run_dir, purge_step)
         self.wandb = _wandb_run(cfg, run_dir) if cfg.wandb else None
 
     def add_scalar(self, tag: str, value: float, step: int) -> None:
@@ -37,22 +45,71 @@ class Trackers:
         self.tb.flush()
 
     def close(self) -> None:
-        self.tb.close()
-        if self.wandb is not None:
-            self.wandb.finish()
+        try:
+            self.tb.close()
+        finally:
+            if self.wandb is not None:
+                self.wandb.finish()
 
 
-def _summary_writer_class() -> Any:
-    """tensorboardX's SummaryWriter, imported with its optional imports refused (those already made stay)."""
+class EventFile:
+    """TensorBoard's event file, as tensorboardX's SummaryWriter writes it, but from the caller's thread.
+
+    SummaryWriter writes from a thread of its own: there a full disk is a traceback on stderr, and a writer whose
+    queue then fills blocks the run. Here a failed write raises WriteError where the run can stop cleanly.
+    """
+
+    def __init__(self, run_dir: Path, purge_step: int | None) -> None:
+        tbx = _tensorboardx()
+        self._event, self._session_log, self._scalar = tbx.Event, tbx.SessionLog, tbx.scalar
+        self.path = run_dir / f"events.out.tfevents.{int(time.time())}.{socket.gethostname()}"
+        try:
+            self._file = tbx.RecordWriter(str(self.path))
+        except OSError as e:
+            raise write_error(self.path, e) from e
+        self._write(tbx.Event(file_version="brain.Event:2"))
+        if purge_step is not None:  # TensorBoard hides what an earlier file logged past the resumed checkpoint
+            self._write(tbx.Event(step=purge_step, file_version="brain.Event:2"))
+            self._write(tbx.Event(step=purge_step, session_log=tbx.SessionLog(status=tbx.SessionLog.START)))
+
+    def _write(self, event: Any) -> None:
+        event.wall_time = time.time()
+        try:
+            self._file.write(event.SerializeToString())  # buffered: a full disk shows here or at the flush
+        except OSError as e:
+            raise write_error(self.path, e) from e
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        self._write(self._event(step=int(step), summary=self._scalar(tag, value)))
+
+    def flush(self) -> None:
+        try:
+            self._file.flush()  # and fsync
+        except OSError as e:
+            raise write_error(self.path, e) from e
+
+    def close(self) -> None:
+        try:
+            self.flush()
+        finally:
+            with contextlib.suppress(OSError):
+                self._file.close()  # closed even where its last flush failed, so nothing is left to flush at exit
+
+
+def _tensorboardx() -> Any:
+    """What the event file needs of tensorboardX, imported with its optional imports refused (those already
+    made stay)."""
     refused = [] if "tensorboardX" in sys.modules else [m for m in _TENSORBOARDX_OPTIONAL if m not in sys.modules]
     for m in refused:
         sys.modules[m] = None  # type: ignore[assignment]  # `import m` raises ImportError, which tensorboardX expects
     try:
-        from tensorboardX import SummaryWriter
+        from tensorboardX import RecordWriter
+        from tensorboardX.proto.event_pb2 import Event, SessionLog
+        from tensorboardX.summary import scalar
     finally:
         for m in refused:
             del sys.modules[m]
-    return SummaryWriter
+    return types.SimpleNamespace(RecordWriter=RecordWriter, Event=Event, SessionLog=SessionLog, scalar=scalar)
 
 
 def _wandb_run(cfg: Config, run_dir: Path) -> Any:

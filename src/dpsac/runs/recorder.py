@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import json
 import math
 import time
 from collections.abc import Sequence
@@ -13,7 +15,10 @@ import numpy as np
 
 from dpsac.config import Config
 from dpsac.runs.checkpoints import save_checkpoint
-from dpsac.runs.files import CSVLog, atomic_write_json
+from dpsac.runs.files import CSVLog, WriteError, atomic_write_json, overwrite_in_place, write_error
+
+# Written as a run ends on an error, and never raising: the error that ended the run is the one to report.
+LAST_WORDS = frozenset({"failed", "interrupted"})
 
 
 @dataclasses.dataclass
@@ -31,6 +36,11 @@ class Recorder:
     eval.csv and progress.csv (each row also sent to TensorBoard and W&B), status.json, the checkpoint,
     divergence.json and the final policy. The loop says what happened and when; the recorder says where it
     goes. Opened once a resume has cut the logs back to the checkpoint's step (``truncate_logs``).
+
+    A write that fails (a full disk) raises ``WriteError``, one line naming the file and the free space, and
+    leaves no temporary file or torn row: a resume once there is room goes on from the last checkpoint.
+    Given ``clock`` (where the run stands), the recorder writes status.json before its logs, so that a failure
+    to open them can still say ``failed`` there.
     """
 
     def __init__(
@@ -43,33 +53,56 @@ class Recorder:
         first_update: int,
         population: list[int] | None,
         purge_step: int | None,
+        clock: Clock | None = None,
+        last_eval: float | None = None,
     ) -> None:
         from dpsac.trackers import Trackers
 
         self.cfg, self.run_dir = cfg, run_dir
         self.first_update, self.population = first_update, population  # the step whose count first updates
-        self.eval_log = CSVLog(run_dir / "eval.csv", eval_columns)
-        self.progress_log = CSVLog(run_dir / "progress.csv", progress_columns)
-        self.trackers = Trackers(cfg, run_dir, purge_step=purge_step)  # TensorBoard, and W&B
+        try:
+            if clock is not None:
+                self.status("running", clock, last_eval)
+            with contextlib.ExitStack() as opened:  # a log that cannot be opened closes those opened before it
+                self.eval_log = opened.enter_context(contextlib.closing(CSVLog(run_dir / "eval.csv", eval_columns)))
+                self.progress_log = opened.enter_context(
+                    contextlib.closing(CSVLog(run_dir / "progress.csv", progress_columns))
+                )
+                self.trackers = Trackers(cfg, run_dir, purge_step=purge_step)  # TensorBoard, and W&B
+                opened.pop_all()
+        except WriteError as e:
+            if clock is not None:
+                self.status("failed", clock, last_eval, error=f"{type(e).__name__}: {e}")
+            raise
 
     def status(self, state: str, clock: Clock, last_eval: float | None, error: str | None = None) -> None:
-        """status.json: running / done / stopped / interrupted / failed / diverged, and how far and how fast."""
-        atomic_write_json(
-            self.run_dir / "status.json",
-            {
-                "state": state,
-                "step": clock.step,
-                "total_steps": self.cfg.total_steps,
-                "last_eval": last_eval,
-                "compile_s": clock.compile_s,
-                "train_time_s": round(clock.train_time, 3),
-                "sps": round(clock.step / clock.train_time, 2) if clock.train_time > 0 else None,
-                "steps_with_updates": max(clock.step - self.first_update + 1, 0),
-                "population": self.population,
-                "error": error,
-                "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
-            },
-        )
+        """status.json: running / done / stopped / interrupted / failed / diverged, and how far and how fast.
+
+        A status of ``LAST_WORDS`` never raises: where a full disk has no room for a new file it is written over
+        the old one in place, and where even that fails the old one stays.
+        """
+        record = {
+            "state": state,
+            "step": clock.step,
+            "total_steps": self.cfg.total_steps,
+            "last_eval": last_eval,
+            "compile_s": clock.compile_s,
+            "train_time_s": round(clock.train_time, 3),
+            "sps": round(clock.step / clock.train_time, 2) if clock.train_time > 0 else None,
+            "steps_with_updates": max(clock.step - self.first_update + 1, 0),
+            "population": self.population,
+            "error": error,
+            "updated": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+        path = self.run_dir / "status.json"
+        if state not in LAST_WORDS:
+            atomic_write_json(path, record)
+            return
+        try:
+            atomic_write_json(path, record)
+        except WriteError:
+            with contextlib.suppress(OSError):
+                overwrite_in_place(path, (json.dumps(record, indent=2) + "\n").encode())
 
     def progress(self, row: dict[str, Any]) -> None:
         """One progress.csv row; its finite numbers also go to the trackers as train/<column>."""
@@ -103,11 +136,26 @@ class Recorder:
 
     def policy(self, spaces: Any, params: Any, step: int) -> None:
         """The final deterministic policy (policy.safetensors + policy.json), which ``load_policy`` reads."""
+        from safetensors import SafetensorError
+
         from dpsac.policy import save_agent_policy
 
-        save_agent_policy(self.run_dir, self.cfg, spaces, params, step)
+        try:
+            save_agent_policy(self.run_dir, self.cfg, spaces, params, step)
+        except (OSError, SafetensorError) as e:  # safetensors reports a failed write as its own error
+            with contextlib.suppress(OSError):
+                (self.run_dir / ".policy.safetensors.tmp").unlink(missing_ok=True)  # policy.write_policy's
+            if isinstance(e, WriteError):
+                raise
+            raise write_error(self.run_dir / "policy.safetensors", e) from e
+
+    def flush(self) -> None:
+        """What the trackers hold, onto the disk: before a run's last status, so that closing writes nothing."""
+        self.trackers.flush()
 
     def close(self) -> None:
+        """Closes the logs and trackers; never raises, as it also runs on the way down from an error."""
         self.eval_log.close()
         self.progress_log.close()
-        self.trackers.close()
+        with contextlib.suppress(OSError):
+            self.trackers.close()

@@ -18,6 +18,7 @@ from dpsac.buffer import FIELDS
 from dpsac.config import Config
 from dpsac.envs import EnvFactory, EnvSource
 from dpsac.evaluate import EVAL_COLUMNS
+from dpsac.runs.files import WriteError
 from dpsac.train import checkpoints, health
 from dpsac.train.evaluation import bias_columns, evaluate
 from dpsac.train.health import DivergenceError
@@ -82,16 +83,23 @@ class Trainer:
             self.state, self.act_key, self.clock = restored
         population = [lane.cfg.seed for lane in self.lanes] if len(self.lanes) > 1 else None
         eval_columns, progress_columns = self._eval_columns(), self._progress_columns()
-        for lane in self.lanes:
-            lane.record = runs.Recorder(
-                lane.cfg,
-                lane.run_dir,
-                eval_columns,
-                progress_columns,
-                first_update=self.update_start,  # the step that ends the warm-up updates too
-                population=population,
-                purge_step=self.clock.step if resume else None,
-            )
+        for n, lane in enumerate(self.lanes):
+            try:
+                lane.record = runs.Recorder(
+                    lane.cfg,
+                    lane.run_dir,
+                    eval_columns,
+                    progress_columns,
+                    first_update=self.update_start,  # the step that ends the warm-up updates too
+                    population=population,
+                    purge_step=self.clock.step if resume else None,
+                    clock=self.clock,
+                    last_eval=lane.last_eval,
+                )
+            except WriteError as e:
+                for opened in self.lanes[:n]:
+                    opened.record.close()
+                raise self._stopped(e) from e
 
     def _eval_columns(self) -> list[str]:
         from dpsac import bias
@@ -169,6 +177,8 @@ class Trainer:
         except BaseException as e:
             for _, lane in self._live():
                 lane.record.status("failed", clock, lane.last_eval, error=f"{type(e).__name__}: {e}")
+            if isinstance(e, WriteError):
+                raise self._stopped(e) from e
             raise
         finally:
             bar.close()
@@ -180,11 +190,20 @@ class Trainer:
         """The final policies and statuses; a seed that diverged ends the run with DivergenceError."""
         policies = self.agent.policy_params(self.state)
         for i, lane in self._live():
+            lane.record.flush()  # before "done": a write that fails ends the run as failed, not done
             lane.record.policy(self.spaces, self.step.lane_of(policies, i), self.clock.step)
             lane.record.status("stopped" if self.stopped else "done", self.clock, lane.last_eval)
         diverged = [lane for lane in self.lanes if lane.diverged]
         if diverged:
             raise DivergenceError("; ".join(lane.divergence for lane in diverged))
+
+    def _stopped(self, e: WriteError) -> WriteError:
+        """``e``, saying where the run stopped and how to go on once there is room."""
+        held = runs.checkpoint_steps(self.lanes[0].run_dir)
+        kept = f"its checkpoint at step {held[0]} intact" if held else "before its first checkpoint"
+        return WriteError(
+            f"{e}; the run stopped at step {self.clock.step}, {kept}: free some space and continue it with --resume"
+        )
 
     def _act(self, sampled: Any) -> np.ndarray:
         """This step's actions [S, A]: uniform in the warm-up, then the policy's; a seed whose action is
