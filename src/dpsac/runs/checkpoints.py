@@ -17,7 +17,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 from dpsac.config import ConfigError
-from dpsac.runs.files import CSVLog, atomic_write_json, fsync_dir
+from dpsac.runs.files import CSVLog, WriteError, atomic_write_json, fsync_dir
 
 log = logging.getLogger("dpsac")
 
@@ -246,6 +246,8 @@ def truncate_logs(run_dir: Path, step: int) -> None:
     for name in ("eval.csv", "progress.csv"):
         try:
             CSVLog.truncate_after(run_dir / name, step)
+        except WriteError:
+            raise  # a full disk is no damage: its own line says so
         except (OSError, ValueError, OverflowError) as e:  # bytes that are no text, a step that is no number
             raise ConfigError(f"cannot resume {str(run_dir)!r}: its {name} is damaged ({e})") from None
 
