@@ -12,7 +12,9 @@ selection, then the affine rescaling. numpy and JAX remain free of it: ``onnx`` 
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal, get_args
 
@@ -176,39 +178,58 @@ def export(source: str | Path, fmt: str, out: str | Path, member: int | None = N
         (file, JSON): the paths written.
 
     Raises:
-        ConfigError: a bad format, name or directory, an unreadable policy, or ONNX export without the
-            ``onnx`` package (``pip install 'dpsac[onnx]'``).
+        ConfigError: a bad format, name or directory, an unreadable policy, ONNX export without the
+            ``onnx`` package (``pip install 'dpsac[onnx]'``), or an ``out`` that cannot be written (a read-only
+            directory, a directory of that name, a disk that fills on the way).
     """
-    from dpsac.runs.files import atomic_write_bytes, atomic_write_json
+    from dpsac.runs.files import atomic_write_bytes, atomic_write_json, check_output_file
 
     if fmt not in FORMATS:
         raise ConfigError(f"format={fmt!r} is invalid: must be one of {', '.join(FORMATS)}")
     out = Path(out)
     if out.suffix != f".{fmt}":
         raise ConfigError(f"out={str(out)!r} is invalid: a {fmt} export's name must end in .{fmt}")
-    if not out.parent.is_dir():
-        raise ConfigError(f"out={str(out)!r} is invalid: {str(out.parent)!r} is not a directory")
+    check_output_file(out, "out")
+    check_output_file(out.with_suffix(".json"), "out")  # written beside it
     policy = deterministic(load_policy(source), member)
     meta = {k: v for k, v in policy.meta.items() if k not in ("format", "format_version")}
     description = describe(policy)
     stem, json_path = out.with_suffix(""), out.with_suffix(".json")
     if fmt == "safetensors":
         # the same file pair as a run's policy.*: load_policy reads it back
-        write_policy(stem, [{"w": w, "b": b} for w, b in policy.layers], {**meta, **description})
+        with _written(out):
+            write_policy(stem, [{"w": w, "b": b} for w, b in policy.layers], {**meta, **description})
         return out, json_path
     try:
         model = onnx_model(policy)
     except ImportError as e:
         raise ConfigError(f"ONNX export needs the onnx package ({e}): pip install 'dpsac[onnx]'") from e
-    atomic_write_bytes(out, model.SerializeToString())
     onnx_io = {
         "file": out.name,
         "opset": OPSET,
         "inputs": {"obs": ["batch", meta["obs_dim"]]},
         "outputs": {"action": ["batch", meta["act_dim"]], **({"member": ["batch"]} if policy.n_members > 1 else {})},
     }
-    # its own format name: the JSON describes an .onnx file, not a pair that load_policy reads
-    atomic_write_json(
-        json_path, {"format": ONNX_FORMAT, "format_version": FORMAT_VERSION, **meta, **description, "onnx": onnx_io}
-    )
+    with _written(out):
+        atomic_write_bytes(out, model.SerializeToString())
+        # its own format name: the JSON describes an .onnx file, not a pair that load_policy reads
+        atomic_write_json(
+            json_path, {"format": ONNX_FORMAT, "format_version": FORMAT_VERSION, **meta, **description, "onnx": onnx_io}
+        )
     return out, json_path
+
+
+@contextlib.contextmanager
+def _written(out: Path) -> Iterator[None]:
+    """A write of the export that fails (a disk that fills on the way) as one line, ConfigError, as an output
+    refused before any work is; no temporary file is left."""
+    from safetensors import SafetensorError
+
+    from dpsac.runs.files import WriteError, write_error
+
+    try:
+        yield
+    except (OSError, SafetensorError) as e:  # safetensors reports a failed write as its own error
+        with contextlib.suppress(OSError):
+            out.with_name(f".{out.name}.tmp").unlink(missing_ok=True)  # policy.write_policy's
+        raise ConfigError(str(e if isinstance(e, WriteError) else write_error(out, e))) from e

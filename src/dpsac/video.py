@@ -51,10 +51,12 @@ def headless_gl() -> str:
 
 
 def check_path(path: Path) -> None:
+    """Refuse, before anything is rendered, a video that could not be written (ConfigError, one line)."""
+    from dpsac.runs.files import check_output_file
+
     if path.suffix not in CODECS:
         raise ConfigError(f"video={str(path)!r} is invalid: the name must end in {', '.join(CODECS)}")
-    if not path.parent.is_dir():
-        raise ConfigError(f"video={str(path)!r} is invalid: {str(path.parent)!r} is not a directory")
+    check_output_file(path, "video")
 
 
 def render_env(env_id: str, size: tuple[int, int] | None = None) -> gym.Env:

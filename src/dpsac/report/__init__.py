@@ -18,6 +18,7 @@ Unfinished, missing or unequal runs are never averaged silently: each is listed 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import time
 from collections.abc import Mapping, Sequence
@@ -42,7 +43,7 @@ from dpsac.report.figures import colours, plot_aggregate, plot_curves
 from dpsac.report.load import RunData, load_runs, read_provenance
 from dpsac.report.stats import Group, bootstrap_band, display, make_groups, missing_seed_notes
 from dpsac.report.tables import aggregate_markdown, latex, markdown, table_sections
-from dpsac.runs.files import atomic_write_json, atomic_write_text
+from dpsac.runs.files import WriteError, atomic_write_json, atomic_write_text, check_output_dir
 
 DEFAULT_BUDGETS = (100_000, 300_000, 1_000_000)
 
@@ -286,16 +287,30 @@ def make_report(runs_dir: str | Path, out: str | Path, options: ReportOptions | 
         The content of ``summary.json``.
 
     Raises:
-        ConfigError: a bad option, no run directories under ``runs_dir``, ``out`` not a directory, or the
-            ``report`` extra not installed (``pip install 'dpsac[report]'``); before anything is written.
+        ConfigError: a bad option, no run directories under ``runs_dir``, ``out`` not a writable directory
+            (or in none), or the ``report`` extra not installed (``pip install 'dpsac[report]'``); before
+            anything is written. Also a file that cannot be written on the way (a full disk), naming it; a
+            directory the report made is taken back where it is still empty.
     """
     options = options or ReportOptions()
     options.validate()
     require_extras()
-    all_runs = load_runs(runs_dir)
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"out={str(out)!r} is invalid: not a directory")
+    check_output_dir(out, "out")
+    made = [p for p in (out, *out.parents) if not p.exists()]  # deepest first: what a failed report takes back
+    try:
+        return _write_report(runs_dir, out, options)
+    except BaseException as e:
+        for p in made:
+            with contextlib.suppress(OSError):
+                p.rmdir()  # only where it is still empty: what was written stays
+        if isinstance(e, WriteError):  # a disk that fills on the way: one line, as for an output refused above
+            raise ConfigError(str(e)) from e
+        raise
+
+
+def _write_report(runs_dir: str | Path, out: Path, options: ReportOptions) -> dict[str, Any]:
+    all_runs = load_runs(runs_dir)
     groups = make_groups(all_runs)
     notes = [n for g in groups for n in g.notes] + missing_seed_notes(groups)
     provenance = read_provenance(runs_dir, all_runs)
