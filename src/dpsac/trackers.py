@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from dpsac.config import Config
-from dpsac.runs.files import write_error
+from dpsac.runs.files import atomic_write_bytes, write_error
 
 WANDB_ID_FILE = "wandb_id"  # in <run_dir>/wandb/: a resumed run continues the same W&B run
 # What tensorboardX imports when it can, for what a run never gives it (torch tensors, s3:// and gs:// paths):
@@ -116,10 +116,13 @@ def _wandb_run(cfg: Config, run_dir: Path) -> Any:
     import wandb
 
     directory = run_dir / "wandb"
-    directory.mkdir(exist_ok=True)
+    try:
+        directory.mkdir(exist_ok=True)
+    except OSError as e:
+        raise write_error(directory, e) from e
     id_file = directory / WANDB_ID_FILE
     if not id_file.exists():
-        id_file.write_text(secrets.token_hex(8))
+        atomic_write_bytes(id_file, secrets.token_hex(8).encode())  # whole: a torn id would start another W&B run
     return wandb.init(
         project=cfg.wandb_project,
         id=id_file.read_text().strip(),
