@@ -18,10 +18,11 @@ from dpsac.commands import (
     cmd_eval,
     cmd_export,
     cmd_report,
+    cmd_reproduce,
     cmd_sweep,
     cmd_train,
 )
-from dpsac.config import ALGOS, IMPLS, Config, ConfigError
+from dpsac.config import ALGOS, IMPLS, Config, ConfigError, Device
 from dpsac.export import FORMATS as EXPORT_FORMATS
 
 
@@ -86,7 +87,9 @@ def build_parser() -> argparse.ArgumentParser:
         description="Dual-Policy Soft Actor-Critic, SAC and TD3 on Gymnasium continuous-control tasks.",
     )
     parser.add_argument("--version", action="version", version=f"dpsac {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="{train,eval,export,sweep,report,bench}")
+    sub = parser.add_subparsers(
+        dest="command", required=True, metavar="{train,eval,export,sweep,report,reproduce,bench}"
+    )
 
     tr = sub.add_parser("train", help="train one run into <out>/<env>/<algo>/seed_<k>/")
     add_config_arguments(tr)
@@ -156,6 +159,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sweep_parser(sub)
     _add_report_parser(sub)
+    _add_reproduce_parser(sub)
     from dpsac import bench
 
     be = sub.add_parser(
@@ -357,6 +361,49 @@ def _add_report_parser(sub: Any) -> None:
     )
 
 
+def _add_reproduce_parser(sub: Any) -> None:
+    rr = sub.add_parser(
+        "reproduce",
+        help="train a run again from its config.json and compare its eval.csv and progress.csv with the record's",
+        description="Train the run again with its own seed and settings, in a temporary directory, and compare "
+        "every row of eval.csv and progress.csv both should hold with the record's, less the clocks. Exit status: "
+        "0 identical, 1 a difference, 2 bad input.",
+    )
+    rr.add_argument("run_dir", type=Path, help="a run directory (holding config.json, eval.csv, progress.csv)")
+    rr.add_argument(
+        "--until",
+        type=int,
+        metavar="STEP",
+        help="train up to this step and compare the rows up to it (default: the whole run, its total_steps)",
+    )
+    rr.add_argument(
+        "--env",
+        metavar="ID",
+        help="the task (default: the registered Gymnasium id config.json names); a task made by your own code, "
+        "'module:Name', is given here: dpsac never imports a module that a file names",
+    )
+    rr.add_argument(
+        "--threads",
+        type=int,
+        default=1,
+        metavar="N",
+        help="CPU threads for XLA, which do not move a CPU's digits (default: 1, as sweeps run)",
+    )
+    rr.add_argument(
+        "--device",
+        choices=get_args(Device),
+        help="where JAX runs (default: the run's own; cpu for a run that ran on the CPU)",
+    )
+    rr.add_argument(
+        "--keep",
+        type=Path,
+        metavar="DIR",
+        help="train into this new or empty directory and keep it (default: a temporary directory, removed)",
+    )
+    rr.add_argument("--no-progress", action="store_true", help="no progress bar (it is off anyway when not a TTY)")
+    rr.add_argument("-q", "--quiet", action="store_true", help="log warnings only")
+
+
 class _TqdmHandler(logging.Handler):
     """Log lines that do not break the progress bar."""
 
@@ -391,6 +438,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_sweep(ns)
         if ns.command == "report":
             return cmd_report(ns)
+        if ns.command == "reproduce":
+            return cmd_reproduce(ns)
         if ns.command == "bench":
             from dpsac import bench
 

@@ -1,4 +1,5 @@
-"""What each subcommand does once its arguments are parsed: ``dpsac train | eval | export | sweep | report``."""
+"""What each subcommand does once its arguments are parsed: ``dpsac train | eval | export | sweep | report |
+reproduce``."""
 
 from __future__ import annotations
 
@@ -198,3 +199,27 @@ def cmd_report(ns: argparse.Namespace) -> int:
         print(f"note: {note}", file=sys.stderr)
     print(f"{ns.out}: " + ", ".join(summary["files"]))
     return 0
+
+
+def cmd_reproduce(ns: argparse.Namespace) -> int:
+    from dpsac import reproduce
+    from dpsac.train import Interrupted
+
+    record = reproduce.read_record(ns.run_dir, ns.env)
+    until = reproduce.check_until(record, ns.until)
+    for line in reproduce.notes(record):
+        print(line, flush=True)  # before the training, which takes a while
+    seeds = f"with its population, seeds {' '.join(map(str, record.population))}" if record.population else "alone"
+    print(f"training {ns.run_dir} again up to step {until} of {record.cfg.total_steps}, {seeds}", flush=True)
+    try:
+        verdict = reproduce.reproduce(
+            record, until, threads=ns.threads, device=ns.device, keep=ns.keep, progress=not ns.no_progress
+        )
+    except Interrupted as e:
+        print(f"dpsac: {e}", file=sys.stderr)
+        return 128 + e.signum
+    except KeyboardInterrupt:
+        print("dpsac: interrupted", file=sys.stderr)
+        return 130
+    print("\n".join(verdict.lines))
+    return 0 if verdict.identical else 1
