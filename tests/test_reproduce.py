@@ -17,7 +17,8 @@ from dpsac.config import ConfigError, resolve
 from dpsac.report.load import NUMERIC_PACKAGES
 from dpsac.reproduce import compare, read_record
 from dpsac.runs.provenance import cpu_isa, lock, versions
-from golden import COMMON, GOLDEN, RUNS, cpu_kind
+from golden import COMMON, GOLDEN, RUNS, cpu_kind, reference_source
+from golden import train as train_golden
 
 # a real task, short: evaluations every 500 steps, progress rows every 250, updates from step 250
 SETTINGS = dict(
@@ -244,7 +245,7 @@ def test_the_golden_records_as_this_cpu_kind_allows(capsys: pytest.CaptureFixtur
     (run / "config.json").write_text(json.dumps(meta))
     code, out, err = reproduce(capsys, run)
     assert err == []
-    identical = "identical in every row up to step 2000 (3 rows of eval.csv, 8 of progress.csv)"
+    identical = "identical in every row up to step 2000 (2 rows of eval.csv, 8 of progress.csv)"
     if kind == cpu_kind():
         assert out[2] == f"CPU: the record's instruction sets ({' '.join(cpu_isa())})"
         assert (code, out[-1]) == (0, identical)
@@ -253,3 +254,16 @@ def test_the_golden_records_as_this_cpu_kind_allows(capsys: pytest.CaptureFixtur
         assert (code, out[-1]) == (0, identical) or (
             code == 1 and out[-1].split(",")[0] in ("eval.csv", "progress.csv")
         )
+
+
+@pytest.mark.slow
+def test_a_run_recorded_by_the_golden_reference_commit_is_reproduced_here(
+    capsys: pytest.CaptureFixture[str], tmp_path: Path
+) -> None:
+    """The golden SAC run trained here by tests/golden.py's reference source, with its own config.json: today's code
+    trains it again to the digit on the same machine, whatever its CPU kind."""
+    train_golden("sac", tmp_path / "runs", reference_source(tmp_path / "reference"))
+    code, out, err = reproduce(capsys, tmp_path / "runs" / "Hopper-v5" / "sac" / "seed_3")
+    assert err == []
+    assert out[2] == f"CPU: the record's instruction sets ({' '.join(cpu_isa())})"
+    assert (code, out[-1]) == (0, "identical in every row up to step 2000 (2 rows of eval.csv, 8 of progress.csv)")

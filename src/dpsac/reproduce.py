@@ -214,7 +214,7 @@ def compare(record: Record, reproduced: Path, until: int) -> Verdict:
     if first is None:
         progress = counts.get("progress.csv")
         said = "the record has no progress.csv" if progress is None else f"{progress} of progress.csv"
-        rows = f"{counts['eval.csv']} rows of eval.csv, {said}"
+        rows = f"{counts['eval.csv']} row{'s' * (counts['eval.csv'] != 1)} of eval.csv, {said}"
         return Verdict(True, [f"identical in every row up to step {until} ({rows})"])
     lines = [first[2]]
     resumed = [s for s in record.stops if s <= first[0]]
