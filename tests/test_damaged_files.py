@@ -287,7 +287,8 @@ def resume(run_dir: Path, capsys: pytest.CaptureFixture[str]) -> tuple[int, list
     capsys.readouterr()
     out = str(run_dir.parents[2])
     rc = main(["train", *flags(TOY), "--total-steps", "400", "--out", out, "--resume", "--no-progress", "-q"])
-    return rc, capsys.readouterr().err.splitlines()
+    # the toy task's own line (its state cannot be saved, so a resume starts a fresh episode) is not the damage's
+    return rc, [ln for ln in capsys.readouterr().err.splitlines() if "in a fresh episode:" not in ln]
 
 
 def assert_resumed_from_200(run_dir: Path) -> None:

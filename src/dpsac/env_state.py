@@ -20,7 +20,7 @@ from dpsac.config import ConfigError
 # has begun (they change checks and warnings, never a number).
 _FLAGS = {
     "OrderEnforcing": ("_has_reset",),
-    "PassiveEnvChecker": ("checked_reset", "checked_step"),
+    "PassiveEnvChecker": ("checked_reset", "checked_step", "checked_data_reuse"),
     "RescaleAction": (),
     "TimeLimit": (),
 }
@@ -65,7 +65,7 @@ def get_state(env: gym.Env) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     }
     for layer in _chain(env)[:-1]:
         name = type(layer).__name__
-        fields = {f: getattr(layer, f) for f in _FLAGS[name]}
+        fields = {f: getattr(layer, f) for f in _FLAGS[name] if hasattr(layer, f)}  # as this Gymnasium has them
         if name == "TimeLimit":
             fields["_elapsed_steps"] = layer._elapsed_steps  # type: ignore[attr-defined]
         meta["wrappers"][name] = fields

@@ -16,7 +16,7 @@ from typing import Any
 import gymnasium as gym
 
 from dpsac import device as devices
-from dpsac import runs
+from dpsac import env_state, runs
 from dpsac.config import Config, ConfigError, resolve
 from dpsac.envs import EnvFactory, check_spaces, make_env
 from dpsac.evaluate import EVAL_COLUMNS
@@ -143,9 +143,15 @@ def train_population(
         devices.enable_compilation_cache()
     if env is None or not isinstance(env, gym.Env):
         probe, spaces = make_env(cfg.env if env is None else env)  # check the task before anything is written
+        unsavable = env_state.unsavable(probe)
         probe.close()
     else:
-        spaces = check_spaces(cfg.env, env)
+        spaces, unsavable = check_spaces(cfg.env, env), env_state.unsavable(env)
+    if cfgs[0].impl == "sb3":
+        unsavable = "a Stable-Baselines3 run checkpoints its model and buffer, not its task"
+    if unsavable is not None and not any(resuming):
+        log.warning("a resume of this run starts a fresh episode where it stopped: %s", unsavable)
+    resume_kind = {"resume": "exact"} if unsavable is None else {"resume": "fresh-episode", "resume_why": unsavable}
     target_entropy = -spaces.act_dim if cfg.target_entropy is None else cfg.target_entropy
     for c, run_dir, resumed in zip(cfgs, run_dirs, resuming, strict=True):
         if overwrite:
@@ -157,6 +163,7 @@ def train_population(
                 "polyak": c.polyak,
                 "spaces": spaces.to_dict(),
                 "device": str(dev),
+                **resume_kind,  # whether a resume goes on with the interrupted episode (docs/reliability.md)
             }
             if len(seeds) > 1:
                 derived["population"] = seeds  # trained together, in one process

@@ -9,8 +9,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dpsac import runs
-from dpsac.config import Config
+from dpsac import env_state, runs
+from dpsac.config import Config, ConfigError
 from dpsac.envs import EnvSource, make_env
 from dpsac.train.task_process import TaskProcess
 
@@ -49,6 +49,8 @@ class Lane:
         self.last: dict[str, Any] = {}  # the last transition, for the DeviceStore
         self.warmup_rng = np.random.Generator(np.random.PCG64([cfg.seed, 1]))  # uniform warm-up actions
         self.episode = 0  # training episodes started
+        self.resumed_episode = False  # a resume put the task back mid-episode: the loop does not reset it
+        self.resume_note = ""  # why a resume could not, said once it has succeeded
         self.last_eval: float | None = None
         self.diverged = False  # stopped with divergence.json; the other seeds of a population go on
         self.divergence = ""  # why, for the DivergenceError the run ends with
@@ -56,6 +58,8 @@ class Lane:
         self.ep_return, self.ep_length = 0.0, 0
         self.window_returns: list[float] = []
         self.window_lengths: list[int] = []
+        # why the task's state cannot be checkpointed (a resume then starts a fresh episode), or None
+        self.unsavable = self.task.unsavable() if isinstance(self.task, TaskProcess) else env_state.unsavable(self.task)
 
     def warmup_action(self) -> np.ndarray:
         """A uniform action in [-1, 1], as every step of the warm-up takes."""
@@ -91,6 +95,35 @@ class Lane:
             self.window_lengths.append(self.ep_length)
             self.episode += 1
             self.reset()
+
+    def episode_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """The episode under way, for a checkpoint: the task's state, its observation, the return and length so
+        far and the progress window's finished episodes."""
+        arrays, meta = self.task.get_state() if isinstance(self.task, TaskProcess) else env_state.get_state(self.task)
+        arrays = {**arrays, "obs": self.obs}
+        meta = {
+            "task": meta,
+            "ep_return": self.ep_return,
+            "ep_length": self.ep_length,
+            "window_returns": self.window_returns,
+            "window_lengths": self.window_lengths,
+        }
+        return arrays, meta
+
+    def restore_episode(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        """Go on with the episode ``episode_state`` saved (``reset`` is then not called)."""
+        state = {k: v for k, v in arrays.items() if k != "obs"}
+        if isinstance(self.task, TaskProcess):
+            try:
+                self.task.set_state(state, meta["task"])
+            except RuntimeError as e:
+                raise ConfigError(str(e).removeprefix("the task's process failed: ")) from None
+        else:
+            env_state.set_state(self.task, state, meta["task"])
+        self.obs = np.asarray(arrays["obs"])
+        self.ep_return, self.ep_length = float(meta["ep_return"]), int(meta["ep_length"])
+        self.window_returns = [float(r) for r in meta["window_returns"]]
+        self.window_lengths = [int(n) for n in meta["window_lengths"]]
 
     def close(self) -> None:
         self.task.close()

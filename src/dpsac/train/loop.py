@@ -79,8 +79,16 @@ class Trainer:
         self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
         self.window = health.empty_window(self.metric_shapes, len(self.lanes))
 
-        if resume and (restored := checkpoints.restore(self.lanes, self.state, self.store, self.step.lane_of)):
-            self.state, self.act_key, self.clock = restored
+        self.carry: checkpoints.Carry | None = None  # the loop's, where a resume restores it
+        if resume and (
+            restored := checkpoints.restore(self.lanes, self.state, self.store, self.step.lane_of, self.window)
+        ):
+            self.state, self.act_key, self.clock, self.carry = (
+                restored.state,
+                restored.act_key,
+                restored.clock,
+                restored.carry,
+            )
         population = [lane.cfg.seed for lane in self.lanes] if len(self.lanes) > 1 else None
         eval_columns, progress_columns = self._eval_columns(), self._progress_columns()
         for n, lane in enumerate(self.lanes):
@@ -122,10 +130,14 @@ class Trainer:
         cfg, clock = self.cfg, self.clock
         for lane in self.lanes:
             lane.record.status("running", clock, lane.last_eval)
-            lane.reset()
+            if not lane.resumed_episode:  # a resume that put the task back goes on with its episode
+                lane.reset()
         bar = _progress_bar(cfg.total_steps, clock.step, self.progress)
         window_time, window_step, updates = clock.train_time, clock.step, 0  # the logging window so far
         sampled = None  # the actions the last update's call sampled from the updated policy, for the next step
+        if self.carry is not None:  # as the checkpoint left them, so that the next rows are the same
+            sampled, self.window, updates = self.carry.sampled, self.carry.window, self.carry.updates
+            window_step, window_time = self.carry.window_step, self.carry.window_time
         try:
             live = self._live()
             while clock.step < cfg.total_steps and live:
@@ -160,7 +172,10 @@ class Trainer:
                     bar.set_postfix_str(self._postfix(None), refresh=False)
                 halting = self.stopped or self.signal is not None  # a callback or a signal: checkpoint, then stop
                 if clock.step % cfg.checkpoint_every == 0 or clock.step == cfg.total_steps or halting:
-                    checkpoints.save(self._live(), self.state, self.act_key, self.store, clock, self.step.lane_of)
+                    carry = checkpoints.Carry(sampled, self.window, updates, window_step, window_time)
+                    checkpoints.save(
+                        self._live(), self.state, self.act_key, self.store, clock, self.step.lane_of, carry
+                    )
                 if self.stopped:
                     log.info("stopped at step %d: a callback asked to", clock.step)
                     break

@@ -9,6 +9,7 @@ from typing import Any, SupportsFloat, cast
 import gymnasium as gym
 import numpy as np
 
+from dpsac import env_state
 from dpsac.config import ConfigError
 from dpsac.envs import EnvFactory, EnvSource, make_env
 from dpsac.train.signals import ignore_stop_signals
@@ -37,6 +38,19 @@ class TaskProcess:
         if kind == "error":
             raise RuntimeError(f"the task's process failed: {value}")
         return value
+
+    def unsavable(self) -> str | None:
+        """Why the task's state cannot be saved (``env_state.unsavable``), or None."""
+        self.conn.send(("unsavable", None))
+        return cast(str | None, self._answer())
+
+    def get_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        self.conn.send(("get_state", None))
+        return cast(tuple[dict[str, np.ndarray], dict[str, Any]], self._answer())
+
+    def set_state(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        self.conn.send(("set_state", (arrays, meta)))
+        self._answer()
 
     def reset(self, seed: int) -> tuple[np.ndarray, dict[str, Any]]:
         self.conn.send(("reset", seed))
@@ -75,6 +89,17 @@ def task_worker(conn: Any, source: EnvSource, seed: int) -> None:
                 conn.send(("ok", (np.asarray(next_obs), float(rew), bool(terminated), bool(truncated))))
             elif cmd == "reset":
                 conn.send(("ok", np.asarray(env.reset(seed=arg)[0])))
+            elif cmd == "unsavable":
+                conn.send(("ok", env_state.unsavable(env)))
+            elif cmd == "get_state":
+                conn.send(("ok", env_state.get_state(env)))
+            elif cmd == "set_state":
+                try:
+                    env_state.set_state(env, *arg)
+                except ConfigError as e:  # a state that does not fit: the trainer says so, in its own words
+                    conn.send(("error", str(e)))
+                    continue
+                conn.send(("ok", None))
             else:
                 env.close()
                 return
