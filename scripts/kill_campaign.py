@@ -5,8 +5,10 @@
 
 Each kill is a SIGKILL (no chance to clean up) at a random moment of a real Hopper-v5 run; after each one,
 the run directory's files are checked (complete rows only, no step twice, a loadable checkpoint), and
-the run is resumed with --resume. At the end every evaluation and progress row must be there exactly once.
-Prints the counts and exits non-zero if any row was lost or duplicated.
+the run is resumed with --resume. At the end every evaluation and progress row must be there exactly once, and
+equal, in every column but the clocks, to the row of the same run trained again without a kill (a resume goes
+on with the interrupted episode). Prints the counts and exits non-zero if any row was lost, duplicated or
+differs.
 """
 
 from __future__ import annotations
@@ -51,6 +53,8 @@ class Counts:
     rows_lost: int = 0
     rows_duplicated: int = 0
     bad_checkpoints: int = 0
+    rows_compared: int = 0  # with the run trained without a kill
+    rows_differ: int = 0
     problems: list[str] = field(default_factory=list)
 
 
@@ -96,6 +100,27 @@ def check_final(run_dir: Path, total: int, counts: Counts) -> None:
         counts.problems.append(f"{run_dir}: final state {status['state']!r}")
 
 
+CLOCKS = ("wall_time", "sps")
+
+
+def compare_with_whole(killed: Path, whole: Path, counts: Counts) -> None:
+    """Every row of ``killed``'s logs against ``whole``'s (the same run, never killed), less the clocks."""
+    import csv
+
+    for name in ("eval.csv", "progress.csv"):
+        with open(killed / name, newline="") as a, open(whole / name, newline="") as b:
+            ra, rb = list(csv.DictReader(a)), list(csv.DictReader(b))
+        for x, y in zip(ra, rb, strict=False):
+            counts.rows_compared += 1
+            diff = [k for k in x if k not in CLOCKS and x[k] != y.get(k)]
+            if diff:
+                counts.rows_differ += 1
+                if counts.rows_differ <= 3:
+                    counts.problems.append(f"{killed}/{name} step {x['step']}: {diff[0]} {x[diff[0]]} != {y[diff[0]]}")
+        if len(ra) != len(rb):
+            counts.problems.append(f"{killed}/{name}: {len(ra)} rows, the run never killed {len(rb)}")
+
+
 def campaign(cmd: list[str], run_dirs: list[Path], kills: int, total: int, rng: random.Random) -> Counts:
     counts = Counts()
     env = {**os.environ, "JAX_PLATFORMS": "cpu"}
@@ -133,11 +158,20 @@ def report(title: str, c: Counts) -> bool:
     print(
         f"{title}: kills {c.kills}, resumes {c.resumes}, rows lost {c.rows_lost}, rows duplicated "
         f"{c.rows_duplicated}, torn rows seen after kills {c.torn_rows_seen}, unloadable checkpoints "
-        f"{c.bad_checkpoints}"
+        f"{c.bad_checkpoints}, rows compared with the run never killed {c.rows_compared}, rows that differ "
+        f"{c.rows_differ}"
     )
     for p in c.problems:
         print(f"  problem: {p}")
-    return c.rows_lost == 0 and c.rows_duplicated == 0 and c.bad_checkpoints == 0 and not c.problems
+    clean = c.rows_lost == 0 and c.rows_duplicated == 0 and c.bad_checkpoints == 0 and c.rows_differ == 0
+    return clean and c.rows_compared > 0 and not c.problems
+
+
+def whole_run(cmd: list[str], counts: Counts) -> None:
+    """The campaign's command once more, into another directory, never killed."""
+    proc = subprocess.run(cmd, capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"})
+    if proc.returncode != 0:
+        counts.problems.append(f"the run never killed ended with exit code {proc.returncode}: {proc.stderr[-500:]}")
 
 
 def main() -> int:
@@ -153,25 +187,16 @@ def main() -> int:
     dpsac = [sys.executable, "-m", "dpsac.cli"]
     ok = True
     if args.kills > 0:
-        single = out / "single"
-        cmd = [
-            *dpsac,
-            "train",
-            "--algo",
-            "dpsac",
-            "--env",
-            "Hopper-v5",
-            "--total-steps",
-            str(args.steps),
-            *TINY,
-            "--out",
-            str(single),
-            "--resume",
-            "--no-progress",
-            "-q",
-        ]
+
+        def single(root: Path) -> list[str]:
+            steps = ["--total-steps", str(args.steps), *TINY, "--out", str(root), "--resume", "--no-progress", "-q"]
+            return [*dpsac, "train", "--algo", "dpsac", "--env", "Hopper-v5", *steps]
+
         t = time.time()
-        c = campaign(cmd, [single / "Hopper-v5" / "dpsac" / "seed_0"], args.kills, args.steps, rng)
+        run = Path("Hopper-v5") / "dpsac" / "seed_0"
+        c = campaign(single(out / "single"), [out / "single" / run], args.kills, args.steps, rng)
+        whole_run(single(out / "single-whole"), c)
+        compare_with_whole(out / "single" / run, out / "single-whole" / run, c)
         ok &= report(f"single run ({time.time() - t:.0f} s)", c)
     if args.sweep_kills > 0:
         swept = out / "sweep"
@@ -188,25 +213,17 @@ def main() -> int:
                 ("checkpoint_every", CHECKPOINT_EVERY),
             ]
         ]
-        cmd = [
-            *dpsac,
-            "sweep",
-            "--algos",
-            "sac",
-            "dpsac",
-            "--envs",
-            "Hopper-v5",
-            "--seeds",
-            "0",
-            "--out",
-            str(swept),
-            "--workers",
-            "2",
-            *[a for s in sets for a in ("--set", s)],
-        ]
+
+        def sweep(root: Path) -> list[str]:
+            grid = ["--algos", "sac", "dpsac", "--envs", "Hopper-v5", "--seeds", "0", "--workers", "2"]
+            return [*dpsac, "sweep", *grid, "--out", str(root), *[a for s in sets for a in ("--set", s)]]
+
         t = time.time()
-        dirs = [swept / "Hopper-v5" / a / "seed_0" for a in ("sac", "dpsac")]
-        c = campaign(cmd, dirs, args.sweep_kills, args.steps, rng)
+        runs = [Path("Hopper-v5") / a / "seed_0" for a in ("sac", "dpsac")]
+        c = campaign(sweep(swept), [swept / r for r in runs], args.sweep_kills, args.steps, rng)
+        whole_run(sweep(out / "sweep-whole"), c)
+        for r in runs:
+            compare_with_whole(swept / r, out / "sweep-whole" / r, c)
         ok &= report(f"2-run sweep ({time.time() - t:.0f} s)", c)
     print(f"runs in {out}")
     return 0 if ok else 1

@@ -280,7 +280,9 @@ def test_divergence_stops_cleanly_with_a_diagnostic(tmp_path: Path) -> None:
         cwd=TESTS,
     )
     assert proc.returncode == 3
-    assert proc.stderr.strip().startswith("dpsac: run diverged at step 1") and "\n" not in proc.stderr.strip()
+    # beside the toy task's own line at the start (its state cannot be saved), the one line of the divergence
+    err = [ln for ln in proc.stderr.strip().splitlines() if "starts a fresh episode where it stopped" not in ln]
+    assert len(err) == 1 and err[0].startswith("dpsac: run diverged at step 1"), proc.stderr
 
 
 def test_resume_without_a_checkpoint_starts_again(tmp_path: Path) -> None:
@@ -309,3 +311,4 @@ def test_the_kill_campaign_subset() -> None:
         counts: dict[str, str] = dict(re.findall(r"([a-z][a-z ]*?) (\d+)", line.split(": ", 1)[1]))
         assert int(counts["kills"]) >= 1 and counts["kills"] == counts["resumes"], line
         assert counts["rows lost"] == "0" and counts["rows duplicated"] == "0", line
+        assert int(counts["rows compared with the run never killed"]) > 0 and counts["rows that differ"] == "0", line
