@@ -51,7 +51,9 @@ def test_a_checkpoint_restores_everything_sb3_holds(algo: str, tmp_path: Path) -
     fresh = sb3_model(cfg, make_env(cfg.env, cfg.seed)[0])
     first_layer = next(k for k in want if k.startswith("policy|actor.") and k.endswith("0.weight"))
     assert not np.array_equal(_state(fresh)[first_layer], want[first_layer])  # 250 steps of training apart
-    runs.save_checkpoint(tmp_path, arrays, {"step": 250, **meta})  # through the disk, as a resume reads it
+    runs.save_checkpoint(
+        tmp_path, arrays, {"step": 250, "train_time": 0.0, "compile_s": None, **meta}
+    )  # through the disk, as a resume reads it
     restore(fresh, *runs.load_checkpoint(tmp_path), 250)
     got = _state(fresh)
     assert got.keys() == want.keys()

@@ -59,11 +59,14 @@ def write_policy(stem: Path, layers: Sequence[Mapping[str, np.ndarray]], meta: d
     arrays = {f"layers.{i}.{k}": np.ascontiguousarray(v) for i, layer in enumerate(layers) for k, v in layer.items()}
     full = {"format": FORMAT, "format_version": FORMAT_VERSION, **meta, "sha256": arrays_sha256(arrays)}
     tmp = _sibling(stem.with_name("." + stem.name), ".safetensors.tmp")
-    save_file(arrays, str(tmp), metadata={FORMAT: json.dumps(full)})
-    atomic_write_json(_sibling(stem, ".json"), full)
-    # safetensors creates its file private (0600); a policy is for sharing, so give it the JSON's umask mode
-    shutil.copymode(_sibling(stem, ".json"), tmp)
-    tmp.replace(_sibling(stem, ".safetensors"))
+    try:
+        save_file(arrays, str(tmp), metadata={FORMAT: json.dumps(full)})
+        atomic_write_json(_sibling(stem, ".json"), full)
+        # safetensors creates its file private (0600); a policy is for sharing, so give it the JSON's umask mode
+        shutil.copymode(_sibling(stem, ".json"), tmp)
+        tmp.replace(_sibling(stem, ".safetensors"))
+    finally:
+        tmp.unlink(missing_ok=True)  # a write that failed half-way (a full disk) leaves nothing behind
 
 
 def save_agent_policy(

@@ -143,8 +143,6 @@ class Recorder:
         try:
             save_agent_policy(self.run_dir, self.cfg, spaces, params, step)
         except (OSError, SafetensorError) as e:  # safetensors reports a failed write as its own error
-            with contextlib.suppress(OSError):
-                (self.run_dir / ".policy.safetensors.tmp").unlink(missing_ok=True)  # policy.write_policy's
             if isinstance(e, WriteError):
                 raise
             raise write_error(self.run_dir / "policy.safetensors", e) from e
