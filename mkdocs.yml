@@ -20,6 +20,8 @@ nav:
       - "Does DP-SAC beat SAC?": study/README.md
       - "The study's plan": study/plan.md
       - "The study's log": study/log.md
+      - "At 1M steps, Walker2d-v5: the plan": study/walker2d-1m/plan.md
+      - "At 1M steps, Walker2d-v5: the log": study/walker2d-1m/log.md
       - Trained agents: agents.md
   - The algorithm:
       - What DP-SAC changes: algorithm.md

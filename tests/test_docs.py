@@ -126,7 +126,7 @@ COMMANDS = page_commands()
 def test_the_pages_show_every_subcommand() -> None:
     """The command lines below come from the pages: if the parsing of the pages broke, this would find few."""
     shown = {argv[0] for _, argv in COMMANDS}
-    assert {"train", "eval", "export", "sweep", "report", "bench"} <= shown, shown
+    assert {"train", "eval", "export", "sweep", "report", "bench", "reproduce"} <= shown, shown
     assert "README.md" in {page for page, _ in COMMANDS}
 
 
