@@ -32,8 +32,11 @@ def power(diff: float, sd: tuple[float, float], n: int, trials: int, reps: int, 
 
 
 def seeds_needed(diff: float, sd: tuple[float, float], target: float, trials: int, reps: int, seed: int) -> int:
-    """The fewest seeds a label (from 3) whose power reaches ``target``; 1,000 where none up to it does."""
-    n = 3
+    """The fewest seeds a label (from 5) whose power reaches ``target``; 1,000 where none up to it does.
+
+    From 5: a percentile bootstrap of fewer seeds gives intervals too narrow, so it would pass sooner for that
+    reason alone."""
+    n = 5
     while n < 1000:
         if power(diff, sd, n, trials, reps, seed) >= target:
             return n
