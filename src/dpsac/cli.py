@@ -19,6 +19,7 @@ from dpsac.commands import (
     cmd_export,
     cmd_report,
     cmd_reproduce,
+    cmd_study,
     cmd_sweep,
     cmd_train,
 )
@@ -88,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"dpsac {__version__}")
     sub = parser.add_subparsers(
-        dest="command", required=True, metavar="{train,eval,export,sweep,report,reproduce,bench}"
+        dest="command", required=True, metavar="{train,eval,export,sweep,report,reproduce,study,bench}"
     )
 
     tr = sub.add_parser("train", help="train one run into <out>/<env>/<algo>/seed_<k>/")
@@ -159,6 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_sweep_parser(sub)
     _add_report_parser(sub)
+    _add_study_parser(sub)
     _add_reproduce_parser(sub)
     from dpsac import bench
 
@@ -302,6 +304,32 @@ def _add_slurm_arguments(sl: Any) -> None:
     )
 
 
+def _add_study_parser(sub: Any) -> None:
+    st = sub.add_parser(
+        "study",
+        help="a pre-registered comparison from its plan file: check it, write its page, follow its runs",
+        description="A plan file (TOML) fixes a study's tasks, labels, seeds, budget, code commit, scores, "
+        "statistics and verdict rule before any run; see docs/experiments.md (Pre-registered studies).",
+    )
+    st.add_argument(
+        "action",
+        choices=["check", "plan", "status"],
+        help="check: validate the plan and print what "
+        "it runs and costs; plan: write its plan.md, to commit before the first run; status: each "
+        "run's state and step, what is left and how long it will take",
+    )
+    st.add_argument("plan", type=Path, help="the plan file, e.g. docs/study/walker2d-1m/plan.toml")
+    st.add_argument(
+        "--rates-from",
+        type=Path,
+        nargs="+",
+        default=[Path("docs")],
+        metavar="DIR",
+        help="where the finished runs whose training rates estimate the cost are (default: docs)",
+    )
+    st.add_argument("--out", type=Path, help="plan: the page to write (default: plan.md beside the plan file)")
+
+
 def _add_report_parser(sub: Any) -> None:
     from dpsac.report import DEFAULT_BUDGETS
 
@@ -436,6 +464,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return cmd_export(ns)
         if ns.command == "sweep":
             return cmd_sweep(ns)
+        if ns.command == "study":
+            return cmd_study(ns)
         if ns.command == "report":
             return cmd_report(ns)
         if ns.command == "reproduce":

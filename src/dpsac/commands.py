@@ -223,3 +223,17 @@ def cmd_reproduce(ns: argparse.Namespace) -> int:
         return 130
     print("\n".join(verdict.lines))
     return 0 if verdict.identical else 1
+
+
+def cmd_study(ns: argparse.Namespace) -> int:
+    from dpsac import study
+
+    plan = study.load_plan(ns.plan)
+    if ns.action == "check":
+        print(study.check(plan, ns.rates_from))
+    elif ns.action == "plan":
+        out = ns.out or ns.plan.with_name("plan.md")
+        print(f"{study.write_plan_page(plan, out)}: commit it with {ns.plan} before the first run")
+    else:
+        print(study.status(plan, ns.rates_from))
+    return 0
