@@ -48,6 +48,7 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from dpsac.config import Config, ConfigError
+from dpsac.device import pin_to_cores
 from dpsac.report import shown_path
 from dpsac.report.history import stops
 from dpsac.report.load import RunData, load_runs
@@ -144,7 +145,7 @@ def on_a_free_core() -> Iterator[None]:
     except queue.Empty:  # no core to give (a platform without affinity): the run stays where it is
         core = None
     if core is not None:
-        os.sched_setaffinity(0, {core})
+        pin_to_cores({core})
     try:
         yield
     finally:

@@ -1,7 +1,9 @@
-"""Where JAX runs and with how many threads; its compilation cache in a directory dpsac owns.
+"""Where JAX runs, on which cores and with how many threads; its compilation cache in a directory dpsac owns.
 
 ``configure_threads`` must run before JAX is first imported (XLA reads its flags once);
-the command line does that. ``select_device`` works at any time.
+the command line does that. ``pin_to_cores`` too, so that XLA's threads start on those cores: the one way a
+process is pinned, for ``--threads``, a sweep's runs, ``dpsac bench``'s workers and the agents' retrainings.
+``select_device`` works at any time.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ import logging
 import os
 import sys
 import tempfile
+from collections.abc import Collection
 from pathlib import Path
 from typing import Any
 
@@ -23,6 +26,15 @@ def usable_cores() -> list[int]:
     if hasattr(os, "sched_getaffinity"):
         return sorted(os.sched_getaffinity(0))
     return list(range(os.cpu_count() or 1))
+
+
+def pin_to_cores(cores: Collection[int] | None) -> None:
+    """Confine this process to ``cores``; with none given, or on a platform without affinity, it stays where it is.
+
+    Linux's affinity is a thread's, inherited by the threads it starts: pin before JAX starts its thread pool.
+    """
+    if cores and hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, cores)
 
 
 def configure_threads(threads: int | None, device: Device = "auto") -> None:
@@ -47,10 +59,9 @@ def configure_threads(threads: int | None, device: Device = "auto") -> None:
         flags = os.environ.get("XLA_FLAGS", "")
         if flag not in flags:
             os.environ["XLA_FLAGS"] = f"{flags} {flag}".strip()
-    if hasattr(os, "sched_setaffinity"):
-        usable = usable_cores()
-        if threads < len(usable):
-            os.sched_setaffinity(0, usable[:threads])
+    usable = usable_cores()
+    if threads < len(usable):
+        pin_to_cores(usable[:threads])
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = str(threads)
 

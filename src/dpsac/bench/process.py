@@ -11,6 +11,7 @@ import sys
 from typing import Any, cast
 
 from dpsac.config import Device
+from dpsac.device import configure_threads, pin_to_cores
 
 
 def run_worker(
@@ -45,13 +46,11 @@ def run_worker(
 
 def start_worker() -> None:
     """In the worker, before JAX or PyTorch start: its core, its threads and (for the CPU) its platform."""
-    if "DPSAC_BENCH_CORE" in os.environ and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {int(os.environ["DPSAC_BENCH_CORE"])})
+    if "DPSAC_BENCH_CORE" in os.environ:
+        pin_to_cores({int(os.environ["DPSAC_BENCH_CORE"])})
     xla_threads(int(os.environ.get("DPSAC_BENCH_THREADS", "0")) or 1, os.environ.get("DPSAC_BENCH_DEVICE", "cpu"))
 
 
 def xla_threads(threads: int, device: str) -> None:
     """Thread (and, for the CPU, platform) settings for a fresh process, before JAX or PyTorch start."""
-    from dpsac.device import configure_threads
-
     configure_threads(threads, cast(Device, device))

@@ -20,6 +20,7 @@ from typing import Any, Literal
 
 from dpsac import runs
 from dpsac.config import Config
+from dpsac.device import pin_to_cores
 from dpsac.sweep.records import (
     ERROR_FILE,
     SWEEP_DIR,
@@ -67,8 +68,7 @@ def _take_over_process(log_path: Path, cores: list[int] | None) -> None:
     logger.handlers[:] = [handler]
     logger.setLevel(logging.INFO)
     logger.propagate = False
-    if cores and hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, cores)
+    pin_to_cores(cores)
     # several runs share a GPU in a sweep: JAX's default of taking 75% of its memory per process would not fit
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 
