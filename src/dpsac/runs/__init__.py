@@ -1,6 +1,6 @@
 """The run directory: configuration, metrics, evaluations and checkpoints, all written atomically.
 
-The training loop writes through one ``Recorder`` per run directory, at the bottom of this file.
+The training loop writes through one ``Recorder`` per run directory (``recorder.py``).
 
 <out>/<env>/<algo>/seed_<k>/
   config.json                 resolved configuration, versions, hardware, git commit, command line

@@ -1,4 +1,4 @@
-"""The paper's experiment grid, algorithms x tasks x seeds (x variants), on local worker processes or on Ray.
+"""The paper's experiment grid, algorithms x tasks x seeds (x variants), on local worker processes, Ray or Slurm.
 
 Every run of the grid is one ``dpsac.train`` call in a process of its own: XLA reads its threading flags once,
 when JAX is first imported, so a run pinned to one core must start in a fresh process. With ``population=N``
