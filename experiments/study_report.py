@@ -13,7 +13,7 @@ verdicts, in the plan's words, into OUT/summary.json under "study". Whatever fol
 README.md (the hand-written part of the page) is kept as it is. Each task's video of its DP-SAC agent
 (VIDEOS/<task>.webm, written by experiments/agents.py) is embedded where it exists. With --readme, the block between
 README_START and README_END in that file becomes the short table of the verdicts, for the project's landing page.
-The runs the trainer stopped as diverged, whose records benchmarks/study.sh keeps apart (DIVERGED), are scored by
+The runs the trainer stopped as diverged, whose records experiments/study.sh keeps apart (DIVERGED), are scored by
 the plan's rule for them.
 """
 
@@ -56,7 +56,7 @@ VIDEOS = Path("docs/img/agents")
 # the plan's reproducibility check: earlier SAC records at the plan's settings (without the bias diagnostic), of
 # Hopper-v5 seeds 4-9 and Walker2d-v5 seeds 0-4, against the study's runs of the same seeds; it decides nothing
 EARLIER, EARLIER_LABEL = Path("docs/parity/tanh-eps/runs"), "sac-tanh-eps"
-# the records of the runs the trainer stopped as diverged, which benchmarks/study.sh keeps apart from RUNS and
+# the records of the runs the trainer stopped as diverged, which experiments/study.sh keeps apart from RUNS and
 # never trains again: the plan scores each over the evaluations of the window it reached
 DIVERGED = Path("docs/study/diverged")
 
@@ -454,7 +454,7 @@ def page(
         "which runs `dpsac report docs/study/runs --out docs/study --budgets 100000 --compare dpsac:sac "
         "--compare-window 25000 --bootstrap-band` (the primary score; [compare.md](compare.md), "
         "[aggregate.md](aggregate.md), [bias.md](bias.md), `summary.json`) and the same without the window into "
-        "`docs/study/at-budget/` (the secondary score). The runs themselves: `bash benchmarks/study.sh`.",
+        "`docs/study/at-budget/` (the secondary score). The runs themselves: `bash experiments/study.sh`.",
         "",
     ]
     write_verdicts(out / "summary.json", primary, div.lowest, complete)

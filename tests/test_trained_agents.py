@@ -52,7 +52,7 @@ def lower_median_seed(runs: list[Path]) -> int:
 
 def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_their_page_is() -> None:
     # TD3 from the parity runs (the one task the project has TD3 runs of); SAC's and DP-SAC's of a task once its 10
-    # seeds of that label are finished, as the plan's addendum fixes; benchmarks/study_finish.sh makes them, and a
+    # seeds of that label are finished, as the plan's addendum fixes; experiments/study_finish.sh makes them, and a
     # session's end may stop it part-way, so all of them are required once the call that ends writes their page
     sets = finished_sets()
     names = [f"{d.parent.name}/{d.name}" for d in FOLDERS]

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The pre-registered study of DP-SAC against SAC (docs/study/plan.md), one restartable command:
-#   bash benchmarks/study.sh          start it, or go on after any interruption (finished runs are skipped,
+#   bash experiments/study.sh         start it, or go on after any interruption (finished runs are skipped,
 #                                     unfinished ones resume from their checkpoints)
 # It trains from a clone of the planned commit with its own virtual environment, both outside the work tree
 # (STUDY_ROOT, default ~/study: code/, runs/, cache/), one run per core, and copies every finished run's records

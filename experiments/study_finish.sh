@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The study's results, once its 80 runs are done (docs/study/plan.md), in the order they depend on each other:
-#   bash benchmarks/study_finish.sh
+#   bash experiments/study_finish.sh
 # 1. the trained agents: each task's and label's median seed (the plan's addendum), and TD3's from the parity
 #    runs, into agents/ with docs/agents.md and each task's video of its DP-SAC agent; a policy lost with the
 #    machine that trained it is trained again under STUDY_ROOT/retrain (on another kind of CPU its digits part
@@ -17,12 +17,12 @@ cd "$(dirname "$0")/.."
 ROOT=${STUDY_ROOT:-$HOME/study}
 PY=.venv/bin/python
 [ -x "$PY" ] || bash scripts/setup.sh
-# the finished runs, and those the trainer stopped as diverged (kept apart by benchmarks/study.sh: results too)
+# the finished runs, and those the trainer stopped as diverged (kept apart by experiments/study.sh: results too)
 # (grep fails where no file matches, as where nothing diverged: under pipefail that alone would end the script)
 done_runs=$( (grep -l '"state": "done"' docs/study/runs/*/*/seed_*/status.json 2>/dev/null || true) | wc -l)
 diverged=$( (grep -l '"state": "diverged"' docs/study/diverged/*/*/seed_*/status.json 2>/dev/null || true) | wc -l)
 [ $((done_runs + diverged)) -eq 80 ] || {
-  echo "study_finish: $done_runs of 80 runs are done and $diverged diverged; bash benchmarks/study.sh goes on" >&2
+  echo "study_finish: $done_runs of 80 runs are done and $diverged diverged; bash experiments/study.sh goes on" >&2
   exit 1
 }
 export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
