@@ -1,5 +1,5 @@
-"""`dpsac train | eval | export | sweep | report | reproduce | bench`: the command line; train's flags are generated
-from ``Config``, so that they and their defaults cannot drift from it."""
+"""`dpsac train | eval | export | sweep | report | reproduce | study | bench`: the command line; train's flags are
+generated from ``Config``, so that they and their defaults cannot drift from it."""
 
 from __future__ import annotations
 
