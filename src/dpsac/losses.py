@@ -11,6 +11,7 @@ from typing import Any
 import jax
 import jax.numpy as jnp
 
+from dpsac import selection
 from dpsac.config import Select, SelectScope
 
 Array = jax.Array
@@ -19,13 +20,11 @@ Array = jax.Array
 def select(logp: Array, rule: Select, scope: SelectScope) -> Array:
     """The selected member m of each transition (Algorithm 1, lines 6, 18, 24). logp [K, B] -> m [B].
 
-    rule: "min-logp" is argmin_k log pi_k(a_k|s) as printed (SPEC A1), "max-logp" argmax (least entropy).
-    scope: "sample" chooses per transition; "batch" one member for the minibatch by mean log pi (A2).
+    The rule of ``selection.py`` run in JAX: "min-logp" is argmin_k log pi_k(a_k|s) as printed (SPEC A1),
+    "max-logp" argmax (least entropy), ties to the first member; scope "sample" per transition, "batch" one
+    member for the minibatch by mean log pi (A2).
     """
-    score = logp if rule == "min-logp" else -logp
-    if scope == "batch":
-        return jnp.broadcast_to(jnp.argmin(jnp.mean(score, axis=1)), logp.shape[1:])
-    return jnp.argmin(score, axis=0)
+    return selection.select(logp, rule, scope, jnp)
 
 
 def gather(x: Array, m: Array) -> Array:

@@ -21,6 +21,7 @@ import numpy as np
 from safetensors import SafetensorError, safe_open
 from safetensors.numpy import load_file, save_file
 
+from dpsac import selection
 from dpsac.config import ConfigError
 
 if TYPE_CHECKING:
@@ -129,29 +130,36 @@ class Policy:
         x = obs[None] if single else obs
         if x.shape[-1] != self.meta["obs_dim"]:
             raise ValueError(f"observation has {x.shape[-1]} dims; this policy takes {self.meta['obs_dim']}")
-        h = np.broadcast_to(x, (self.layers[0][0].shape[0], *x.shape))  # [K, B, D]
-        for i, (w, b) in enumerate(self.layers):
-            h = np.einsum("mbi,mio->mbo", h, w) + b[:, None, :]
-            if i < len(self.layers) - 1:
-                h = np.maximum(h, 0.0)
         if self.meta["kind"] == "deterministic":
-            a = np.tanh(h[0])
+            a = np.tanh(self._forward(x)[0])
         else:
-            mean, log_std = np.split(h, 2, axis=-1)
-            lo, hi = self.meta["log_std_bounds"]
-            log_std = np.clip(log_std, lo, hi)
-            a_k = np.tanh(mean)  # [K, B, A]
-            # log pi_k(tanh(mean_k)): the Gaussian density at its mode minus the tanh log-det
-            log_det = 2.0 * (math.log(2.0) - mean - np.logaddexp(0.0, -2.0 * mean))
-            logp = np.sum(-0.5 * _LOG_2PI - log_std - log_det, axis=-1)  # [K, B]
+            a_k, logp = self._mean_actions(x)
             choice = self.meta["eval_policy"]
             if choice == "select":
-                m = np.argmin(logp if self.meta["select"] == "min-logp" else -logp, axis=0)
+                m = selection.select(logp, self.meta["select"], "sample", np)  # evaluation: one state, one choice
             else:
                 m = np.full(x.shape[0], int(choice) - 1)
             a = a_k[m, np.arange(x.shape[0])]
         a = a.astype(np.float32)
         return a[0] if single else a
+
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        """Every member's network output [K, B, out] for observations x [B, D]."""
+        h = np.broadcast_to(x, (self.layers[0][0].shape[0], *x.shape))  # [K, B, D]
+        for i, (w, b) in enumerate(self.layers):
+            h = np.einsum("mbi,mio->mbo", h, w) + b[:, None, :]
+            if i < len(self.layers) - 1:
+                h = np.maximum(h, 0.0)
+        return h
+
+    def _mean_actions(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A squashed-Gaussian policy's mean actions tanh(mean_k) [K, B, A] and log pi_k at them [K, B] (SPEC A4)."""
+        mean, log_std = np.split(self._forward(x), 2, axis=-1)
+        lo, hi = self.meta["log_std_bounds"]
+        log_std = np.clip(log_std, lo, hi)
+        # log pi_k(tanh(mean_k)): the Gaussian density at its mode minus the tanh log-det
+        log_det = 2.0 * (math.log(2.0) - mean - np.logaddexp(0.0, -2.0 * mean))
+        return np.tanh(mean), np.sum(-0.5 * _LOG_2PI - log_std - log_det, axis=-1)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         """Actions in the task's units: ``normalized(obs)`` rescaled from [-1, 1] to the action bounds."""
