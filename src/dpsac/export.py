@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING, Any, Literal, get_args
 
 import numpy as np
 
+from dpsac import selection
 from dpsac.config import ConfigError
 from dpsac.policy import FORMAT, FORMAT_VERSION, Policy, load_policy, write_policy
 
@@ -40,12 +41,12 @@ def describe(policy: Policy) -> dict[str, Any]:
     if meta["kind"] == "deterministic":
         head = "a = tanh(h) with h the network's output"
     else:
-        rule = {"min-logp": "argmin", "max-logp": "argmax"}[meta["select"]]
+        rule = "arg" + selection.extremum(meta["select"])
         head = (
             "h splits into (mean, log_std); log_std is clipped to log_std_bounds; each member's action is "
             "a_k = tanh(mean_k)"
             + (
-                f"; the selected member is {rule}_k log pi_k(a_k|s), log pi_k(tanh(mean_k)) = "
+                f"; the selected member is {rule}_k log pi_k(a_k|s) (a tie to the lowest k), log pi_k(tanh(mean_k)) = "
                 "sum over action dims of (-log(2 pi)/2 - log_std_k - 2 (log 2 - mean_k - softplus(-2 mean_k)))"
                 if policy.n_members > 1
                 else ""
@@ -126,8 +127,9 @@ def onnx_model(policy: Policy) -> onnx.ModelProto:
             gauss = node("Sub", [const("minus_half_log_2pi", -0.5 * math.log(2.0 * math.pi)), log_std], "gauss")
             per_dim = node("Sub", [gauss, log_det], "logp_per_dim")
             logp = node("ReduceSum", [per_dim, const("last_axis", [-1], np.int64)], "logp", keepdims=0)  # [K, B]
-            pick = {"min-logp": "ArgMin", "max-logp": "ArgMax"}[meta["select"]]
-            m = node(pick, [logp], "m", axis=0, keepdims=1)  # [1, batch]; ties pick the first, as numpy and JAX do
+            # selection.select as one node: argmin_k s log pi_k is ArgMin of log pi for s = 1, ArgMax for s = -1
+            pick = "Arg" + selection.extremum(meta["select"]).capitalize()
+            m = node(pick, [logp], "m", axis=0, keepdims=1)  # [1, batch]; select_last_index=0: a tie to the first
             index = node(
                 "Expand",
                 [
