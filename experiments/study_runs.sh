@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # A pre-registered study's runs, restartable: the clone of its planned commit, the clone's own environment, the
 # sweep, and the finished runs' records committed as they finish. A study's own script sets the variables and
-# execs this one (experiments/walker2d_1m.sh; benchmarks/study.sh):
+# execs this one (experiments/walker2d_1m.sh; experiments/study.sh):
 #   STUDY_COMMIT   the code version the plan fixes          STUDY_ROOT     code/, runs/, cache/ (outside the work tree)
 #   STUDY_RECORDS  where finished runs' records go (repo)   STUDY_RUNS     how many runs the plan has (for the messages)
 #   STUDY_NAME     a few words for the commit messages      then the sweep's options as arguments (without --out)
@@ -29,7 +29,7 @@ fi
 PY="$STUDY_ROOT/code/.venv/bin/python"
 export DPSAC_CACHE_DIR="$STUDY_ROOT/cache" JAX_PLATFORMS=cpu
 # the CPU kind: the instruction sets a run's digits follow (dpsac.runs.provenance.cpu_isa, as config.json has them)
-isa="$("$PY" -c 'from dpsac.runs.provenance import cpu_isa; print(" ".join(cpu_isa()))')"
+isa="$("$PY" -c 'from dpsac.runs import hardware; print(" ".join(hardware()["cpu_isa"]))')"  # as older commits have it too
 if [ -f "$STUDY_ROOT/cpu_isa" ] && [ "$(cat "$STUDY_ROOT/cpu_isa")" != "$isa" ]; then
   aside="$STUDY_ROOT/set-aside/$(date -u +%Y%m%dT%H%M%SZ)"
   for status in "$STUDY_ROOT"/runs/*/*/seed_*/status.json; do
