@@ -240,9 +240,15 @@ def test_populations_group_seeds_of_one_configuration_only(tmp_path: Path) -> No
 
 
 def _fake_checkpoints(run_dir: Path, *steps: int) -> None:
+    """Checkpoint generations whose metadata is intact (its digest and clock, as a real one's), arrays aside: what
+    the sweep reads to group the members by the steps they can resume at."""
+    import hashlib
+
     for name, step in zip(("checkpoint", "checkpoint.prev"), steps, strict=False):
         (run_dir / name).mkdir(parents=True)
-        (run_dir / name / "meta.json").write_text(json.dumps({"meta": {"step": step}}))
+        meta = {"step": step, "train_time": 0.0, "compile_s": None}
+        digest = hashlib.sha256(json.dumps(meta, sort_keys=True).encode()).hexdigest()
+        (run_dir / name / "meta.json").write_text(json.dumps({"meta": meta, "sha256_meta": digest}))
 
 
 def _population_cfgs(out: Path, seeds: list[int], **overrides: Any) -> list[Config]:
