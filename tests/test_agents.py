@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from dpsac import losses, nets
-from dpsac.agents import make_agent
+from dpsac.agents import make_agent, resolve
 from dpsac.agents.sac import SACAgent, SACState
 from dpsac.agents.td3 import TD3Agent, TD3State
-from dpsac.config import Config, resolve
+from dpsac.config import Config
 from dpsac.envs import Spaces
 
 jax.config.update("jax_platforms", "cpu")

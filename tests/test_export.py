@@ -15,9 +15,9 @@ import onnxruntime as ort
 import pytest
 
 from dpsac import losses, nets
-from dpsac.agents import make_agent
+from dpsac.agents import make_agent, resolve
 from dpsac.cli import main
-from dpsac.config import Config, ConfigError, resolve
+from dpsac.config import Config, ConfigError
 from dpsac.envs import Spaces
 from dpsac.export import export
 from dpsac.policy import load_policy

@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from dpsac import Config, ConfigError, load_policy
+from dpsac.agents import resolve
 from dpsac.cli import main
-from dpsac.config import resolve
 from dpsac.envs import make_env
 
 from helpers import random_policy

@@ -12,8 +12,9 @@ from pathlib import Path
 import pytest
 
 from dpsac import Config, train
+from dpsac.agents import resolve
 from dpsac.cli import build_parser, config_from_args, main
-from dpsac.config import ConfigError, resolve
+from dpsac.config import ConfigError
 from dpsac.report.load import NUMERIC_PACKAGES
 from dpsac.reproduce import compare, read_record
 from dpsac.runs.provenance import cpu_isa, lock, versions

@@ -34,8 +34,7 @@ from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.type_aliases import ReplayBufferSamples
 
 from dpsac import Config, load_policy, runs, train
-from dpsac.agents import make_agent
-from dpsac.config import resolve
+from dpsac.agents import make_agent, resolve
 from dpsac.envs import make_env
 from dpsac.peers.sb3_model import policy_layers, sb3_model
 from dpsac.train import DivergenceError, episode_seed

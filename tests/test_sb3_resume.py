@@ -14,7 +14,7 @@ import pytest
 import torch as th
 
 from dpsac import Config, runs, train
-from dpsac.config import resolve
+from dpsac.agents import resolve
 from dpsac.envs import make_env
 from dpsac.peers.sb3_model import BUFFER_FIELDS, checkpoint_arrays, restore, sb3_model
 from test_reliability import steps

@@ -8,8 +8,9 @@ from pathlib import Path
 
 import pytest
 
+from dpsac.agents import resolve
 from dpsac.cli import main
-from dpsac.config import Config, ConfigError, resolve
+from dpsac.config import Config, ConfigError
 from dpsac.runs import config_differences
 from dpsac.trackers import WANDB_ID_FILE, Trackers
 
@@ -78,7 +79,8 @@ def test_tensorboard_writes_without_importing_torch_which_stays_importable(tmp_p
     code = (
         "import sys\n"
         "from pathlib import Path\n"
-        "from dpsac.config import Config, resolve\n"
+        "from dpsac.agents import resolve\n"
+        "from dpsac.config import Config\n"
         "from dpsac.trackers import Trackers\n"
         f"t = Trackers(resolve(Config()), Path({str(tmp_path)!r}), purge_step=None)\n"
         "t.add_scalar('eval/return_mean', 1.5, 10)\n"

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from dpsac import video
-from dpsac.config import Config, ConfigError, resolve
+from dpsac.agents import resolve
+from dpsac.config import Config, ConfigError
 from dpsac.envs import Spaces
 
 from helpers import random_policy

@@ -20,8 +20,9 @@ import numpy as np
 import pytest
 
 from dpsac import Config
+from dpsac.agents import resolve
 from dpsac.cli import main
-from dpsac.config import ConfigError, resolve
+from dpsac.config import ConfigError
 from dpsac.envs import make_env
 from dpsac.report import make_report
 from dpsac.runs.files import CSVLog, WriteError, atomic_write_bytes, overwrite_in_place

@@ -51,8 +51,8 @@ class Config:
     ``total_steps``).
 
     Frozen: ``cfg.replace(total_steps=50_000)`` makes a changed copy. A default of ``None`` means "resolved
-    from the task or algorithm" when the run starts (see ``resolve``): the exploration steps from the task's
-    name, the number of policies from the algorithm, the target entropy from the action space. Values are
+    from the task or algorithm" when the run starts (see ``dpsac.agents.resolve``): the exploration steps from
+    the task's name, the number of policies from the algorithm, the target entropy from the action space. Values are
     checked when a run starts (``train`` raises ``ConfigError`` naming the first bad one), not here.
     Defaults follow Table 1 of the paper; TD3's follow its own paper.
     """
@@ -207,18 +207,15 @@ def task_name(env_id: str) -> str:
     return head if sep and tail.isdigit() else base
 
 
-def resolve(cfg: Config) -> Config:
-    """Fill the ``None`` defaults that depend on the task or algorithm, then validate.
+def resolve_task(cfg: Config) -> Config:
+    """Fill the ``None`` defaults that depend on the task (the exploration steps).
 
-    ``target_entropy`` stays ``None`` here (it needs the action space); ``make_agent`` resolves it.
+    The algorithm's (``n_policies``) and the checks come with ``dpsac.agents.resolve``, which calls this first.
     """
-    changes: dict[str, Any] = {}
     if cfg.exploration_steps is None:
-        changes["exploration_steps"] = EXPLORATION_PRESETS.get(task_name(cfg.env), EXPLORATION_DEFAULT)
-    if cfg.n_policies is None:
-        changes["n_policies"] = {"dpsac": 2, "sac": 1, "td3": 1}[cfg.algo]
-    cfg = dataclasses.replace(cfg, **changes)
-    validate(cfg)
+        return dataclasses.replace(
+            cfg, exploration_steps=EXPLORATION_PRESETS.get(task_name(cfg.env), EXPLORATION_DEFAULT)
+        )
     return cfg
 
 
@@ -228,9 +225,9 @@ def _check(ok: bool, name: str, value: Any, allowed: str) -> None:
 
 
 def validate(cfg: Config) -> None:
-    """Raise ``ConfigError`` naming the first bad value and what is allowed."""
+    """Raise ``ConfigError`` naming the first bad value and what is allowed; what depends on the algorithm (its
+    name among those registered, the policy members it allows) is ``dpsac.agents.validate``'s."""
     literal_fields: dict[str, tuple[str, ...]] = {
-        "algo": get_args(Algo),
         "select": get_args(Select),
         "select_scope": get_args(SelectScope),
         "eval_policy": get_args(EvalPolicy),
@@ -317,8 +314,6 @@ def validate(cfg: Config) -> None:
         raise ConfigError("--wandb needs the wandb package, which is not installed: pip install 'dpsac[wandb]'")
     if cfg.n_policies is not None:
         _check(isinstance(cfg.n_policies, int) and cfg.n_policies >= 1, "n_policies", cfg.n_policies, ">= 1")
-        if cfg.algo in ("sac", "td3"):
-            _check(cfg.n_policies == 1, "n_policies", cfg.n_policies, f"1 for {cfg.algo} (use --algo dpsac)")
         if cfg.eval_policy != "select":
             k = int(cfg.eval_policy)
             _check(

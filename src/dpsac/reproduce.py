@@ -16,7 +16,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from dpsac.config import Config, ConfigError, Device, validate
+from dpsac.agents import validate
+from dpsac.config import Config, ConfigError, Device
 from dpsac.envs import task_from_file
 from dpsac.report.history import stops
 from dpsac.report.load import NUMERIC_PACKAGES, damaged, read_config

@@ -1,18 +1,32 @@
-"""The agents. No inheritance: each satisfies the ``Agent`` protocol, shared behaviour lives in functions."""
+"""The agents, and the registry of the algorithms they are (``registry``): everything outside ``agents/`` asks
+the registry what an algorithm is. No inheritance: each agent satisfies the ``Agent`` protocol, shared behaviour
+lives in functions. Importing this package imports no JAX; an agent's module comes with its first agent."""
 
 from __future__ import annotations
 
 from dpsac.agents.base import Agent, Probe
-from dpsac.agents.sac import SACAgent
-from dpsac.agents.td3 import TD3Agent
-from dpsac.config import Config
-from dpsac.envs import Spaces
+from dpsac.agents.registry import (
+    Algorithm,
+    PolicyKind,
+    algorithm,
+    make_agent,
+    names,
+    register,
+    resolve,
+    unregister,
+    validate,
+)
 
-
-def make_agent(cfg: Config, spaces: Spaces) -> Agent:
-    if cfg.algo == "td3":
-        return TD3Agent(cfg, spaces)
-    return SACAgent(cfg, spaces)
-
-
-__all__ = ["Agent", "Probe", "SACAgent", "TD3Agent", "make_agent"]
+__all__ = [
+    "Agent",
+    "Algorithm",
+    "PolicyKind",
+    "Probe",
+    "algorithm",
+    "make_agent",
+    "names",
+    "register",
+    "resolve",
+    "unregister",
+    "validate",
+]

@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
-from typing import Any, NamedTuple, Protocol
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
-import jax
+if TYPE_CHECKING:  # the protocol is read before JAX may be imported (the registry names it)
+    import jax
 
-from dpsac.config import Config
-from dpsac.envs import Spaces
-from dpsac.nets import MLP
+    from dpsac.config import Config
+    from dpsac.envs import Spaces
+    from dpsac.nets import MLP
 
-Array = jax.Array
+    Array = jax.Array
 
 
 class Probe(NamedTuple):

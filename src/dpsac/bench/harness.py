@@ -21,8 +21,8 @@ def update_fixture(algo: str, env_id: str, matmul: str = "float32") -> tuple[Any
     for ``env_id``'s spaces, its initial state (key 0) and a fixed minibatch (``random_batch``)."""
     import jax
 
-    from dpsac.agents import make_agent
-    from dpsac.config import Config, resolve
+    from dpsac.agents import make_agent, resolve
+    from dpsac.config import Config
     from dpsac.envs import make_env
 
     cfg = resolve(

@@ -10,7 +10,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from dpsac.config import ALGOS, IMPLS, LABEL_PATTERN, Config, ConfigError, resolve
+from dpsac.agents import names, resolve
+from dpsac.config import IMPLS, LABEL_PATTERN, Config, ConfigError
 
 ScoreKind = Literal["window", "at-budget", "max", "at"]
 Diverged = Literal["score-what-it-reached"]
@@ -143,7 +144,7 @@ def _options(label: str, options: object, where: str) -> dict[str, Any]:
             raise ConfigError(f"{where}.{key} is set by the plan itself (its tasks, seeds and budget), not a label")
         try:
             if key in ("algo", "impl"):  # the sweep's axes, which a label names here
-                allowed = ALGOS if key == "algo" else IMPLS
+                allowed = names() if key == "algo" else IMPLS
                 if value not in allowed:
                     raise _bad(key, value, "one of " + ", ".join(allowed))
                 out[key] = value

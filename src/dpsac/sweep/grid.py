@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args, get_origin
 
 from dpsac import runs
-from dpsac.config import ALGOS, IMPLS, LABEL_PATTERN, Config, ConfigError, resolve
+from dpsac.config import IMPLS, LABEL_PATTERN, Config, ConfigError
 from dpsac.envs import make_env
 from dpsac.peers.sb3_model import check_sb3
 
@@ -184,6 +184,8 @@ def plan(
     or sb3 for Stable-Baselines3's, labelled sb3-<label>). ``population``: how many seeds of one configuration
     a worker trains together (see ``populations``).
     """
+    from dpsac.agents import algorithm, resolve  # here: dpsac.report imports this package, and never the agents
+
     if preset is not None:
         if preset not in PRESETS:
             raise ConfigError(f"preset={preset!r} is invalid: must be one of {', '.join(PRESETS)}")
@@ -197,8 +199,7 @@ def plan(
             raise ConfigError(f"{name} is empty: give at least one")
         _unique(name, values)
     for a in algos:
-        if a not in ALGOS:
-            raise ConfigError(f"algo={a!r} is invalid: must be one of {', '.join(ALGOS)}")
+        algorithm(a)  # a name not registered is bad input for the sweep
     _unique("variants", [v.name for v in variants])
     _unique("impls", impls)
     for impl in impls:

@@ -17,7 +17,7 @@ import gymnasium as gym
 
 from dpsac import device as devices
 from dpsac import env_state, runs
-from dpsac.config import Config, ConfigError, resolve
+from dpsac.config import Config, ConfigError
 from dpsac.envs import EnvFactory, check_spaces, make_env
 from dpsac.evaluate import EVAL_COLUMNS
 from dpsac.train.health import DivergenceError
@@ -118,6 +118,8 @@ def train_population(
         raise ConfigError(
             f"env={env!r} is invalid for {len(seeds)} seeds: one instance cannot serve several; pass a factory"
         )
+    from dpsac.agents import resolve  # here, not above: dpsac.report imports this package and never the agents
+
     cfgs = [resolve(dataclasses.replace(cfg, seed=s)) for s in seeds]
     if cfgs[0].impl == "sb3":
         from dpsac.peers.sb3_model import check_sb3

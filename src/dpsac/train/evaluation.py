@@ -34,6 +34,7 @@ def bias_columns(step: Step, agent: Agent, state: Any, lane: Lane, cfg: Config, 
     import jax
 
     from dpsac import bias
+    from dpsac.agents import algorithm
 
     key = jax.random.PRNGKey(bias.key_seed(lane.cfg.seed, at))
 
@@ -44,5 +45,4 @@ def bias_columns(step: Step, agent: Agent, state: Any, lane: Lane, cfg: Config, 
         return bias.Probe(p.act, float(p.logp), float(p.alpha), p.q, int(p.member), p.member_logp)
 
     episodes = bias.run_episodes(probe, lane.eval_env, cfg.bias_episodes, bias.seed(lane.cfg.seed))
-    stochastic = cfg.algo != "td3"
-    return bias.summarise(episodes, cfg.gamma, agent.k, stochastic, cfg.reward_scale)
+    return bias.summarise(episodes, cfg.gamma, agent.k, algorithm(cfg.algo).stochastic, cfg.reward_scale)
