@@ -29,7 +29,7 @@ from dpsac import runs
 from dpsac.config import Config, ConfigError
 from dpsac.envs import make_env
 from dpsac.evaluate import EVAL_COLUMNS, eval_row, eval_seed, run_episodes
-from dpsac.peers.sb3_model import checkpoint_arrays, policy_layers, restore, sb3_model
+from dpsac.peers.sb3_model import checkpoint_arrays, policy_layers, restore, sb3_class, sb3_model
 from dpsac.train import health
 from dpsac.train.lanes import episode_seed
 from dpsac.train.signals import Interrupted, deferred_signals
@@ -39,8 +39,7 @@ log = logging.getLogger("dpsac")
 
 def progress_columns(cfg: Config) -> list[str]:
     """progress.csv's columns for an SB3 run: dpsac's own, where SB3's logger holds the same quantity."""
-    sac = ["alpha", "alpha_loss", "critic_loss", "entropy", "policy_loss"]
-    metrics = sac if cfg.algo == "sac" else ["critic_loss", "policy_loss"]
+    metrics = sb3_class(cfg)[1].metrics
     return ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length", *metrics]
 
 
@@ -104,8 +103,7 @@ class SB3Run:
         self.signal: int | None = None  # a stop signal to honour before the next step (``deferred_signals``)
         self.halted_at: int | None = None  # the step a signal stopped the run at
         self.divergence: str | None = None  # why the run stopped on non-finite figures, for the DivergenceError
-        # TD3's actor loss is absent from a window without an actor update: not a divergence (as dpsac's)
-        self.sparse = {"policy_loss"} if cfg.algo == "td3" else set()
+        self.sparse = sb3_class(cfg)[1].sparse
         runs.truncate_logs(run_dir, self.start)
         self.record = runs.Recorder(
             cfg,

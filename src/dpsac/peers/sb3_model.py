@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import importlib.util
 import random
+from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any, cast
 
 import numpy as np
@@ -13,18 +15,73 @@ import numpy as np
 from dpsac.config import Config, ConfigError
 
 
+@dataclass(frozen=True)
+class SB3Class:
+    """What dpsac knows of one of Stable-Baselines3's classes, which an algorithm of the registry names."""
+
+    settings: Callable[[Config, Any], dict[str, Any]]  # its own constructor arguments, from (cfg, env)
+    metrics: tuple[str, ...]  # what its logger holds, in dpsac's names (progress.csv's columns)
+    sparse: frozenset[str]  # metrics absent from a window without their update: not a divergence
+
+
+def _sac_settings(cfg: Config, env: Any) -> dict[str, Any]:
+    return {
+        "ent_coef": f"auto_{cfg.init_alpha}" if cfg.autotune else cfg.init_alpha,
+        "target_entropy": "auto" if cfg.target_entropy is None else cfg.target_entropy,  # auto: -dim(A)
+        "target_update_interval": cfg.target_update_interval,
+    }
+
+
+def _td3_settings(cfg: Config, env: Any) -> dict[str, Any]:
+    from stable_baselines3.common.noise import NormalActionNoise
+
+    act_dim = int(np.prod(env.action_space.shape))
+    return {
+        "action_noise": NormalActionNoise(np.zeros(act_dim), cfg.exploration_noise * np.ones(act_dim)),
+        "policy_delay": cfg.policy_delay,
+        "target_policy_noise": cfg.policy_noise,
+        "target_noise_clip": cfg.noise_clip,
+    }
+
+
+SB3_CLASSES = {
+    "SAC": SB3Class(_sac_settings, ("alpha", "alpha_loss", "critic_loss", "entropy", "policy_loss"), frozenset()),
+    # TD3's actor loss is absent from a window without an actor update, as dpsac's
+    "TD3": SB3Class(_td3_settings, ("critic_loss", "policy_loss"), frozenset({"policy_loss"})),
+}
+
+
+def sb3_class(cfg: Config) -> tuple[str, SB3Class]:
+    """The Stable-Baselines3 class that trains ``cfg.algo`` (the registry's counterpart): its name and what dpsac
+    knows of it. A configuration ``check_sb3`` passes has one."""
+    from dpsac.agents import algorithm  # here: dpsac.report imports this module (through dpsac.sweep), never agents
+
+    name = algorithm(cfg.algo).sb3
+    if name is None or name not in SB3_CLASSES:
+        raise ConfigError(f"impl=sb3 is invalid with algo={cfg.algo!r}: Stable-Baselines3 has {_sb3_algos()}")
+    return name, SB3_CLASSES[name]
+
+
+def _sb3_algos() -> str:
+    from dpsac.agents import algorithm, names  # as in sb3_class
+
+    return " and ".join(n for n in names() if algorithm(n).sb3 in SB3_CLASSES)
+
+
 def check_sb3(cfg: Config) -> None:
     """Refuse, in one line, a configuration SB3 cannot train as dpsac would."""
+    from dpsac.agents import algorithm  # as in sb3_class
+
     if importlib.util.find_spec("stable_baselines3") is None:
         raise ConfigError("impl=sb3 needs Stable-Baselines3, which is not installed: pip install 'dpsac[bench]'")
-    if cfg.algo not in ("sac", "td3"):
-        raise ConfigError(f"impl=sb3 is invalid with algo={cfg.algo!r}: Stable-Baselines3 has sac and td3")
+    sb3_class(cfg)
+    options = algorithm(cfg.algo).options
     lrs = {"actor_lr": cfg.actor_lr, "critic_lr": cfg.critic_lr}
-    if cfg.algo == "sac" and cfg.autotune:
+    if "alpha_lr" in options and cfg.autotune:
         lrs["alpha_lr"] = cfg.alpha_lr
     if len(set(lrs.values())) > 1:
         raise ConfigError(f"impl=sb3 is invalid with {lrs}: Stable-Baselines3 uses one learning rate for all of them")
-    if cfg.algo == "sac" and cfg.target_update_interval != 1:
+    if "target_update_interval" in options and cfg.target_update_interval != 1:
         # SB3 tests gradient_step % interval within one train() call, whose gradient_step is always 0 here
         raise ConfigError(
             f"impl=sb3 is invalid with target_update_interval={cfg.target_update_interval!r}: at one gradient "
@@ -32,7 +89,7 @@ def check_sb3(cfg: Config) -> None:
         )
     if cfg.reward_scale != 1.0:
         raise ConfigError(f"impl=sb3 is invalid with reward_scale={cfg.reward_scale!r}: Stable-Baselines3 has none")
-    if cfg.algo == "sac" and cfg.tanh_eps not in (0.0, 1e-6):
+    if "tanh_eps" in options and cfg.tanh_eps not in (0.0, 1e-6):
         raise ConfigError(f"impl=sb3 is invalid with tanh_eps={cfg.tanh_eps!r}: Stable-Baselines3's is 1e-6")
     if cfg.matmul_dtype != "float32":
         raise ConfigError(f"impl=sb3 is invalid with matmul_dtype={cfg.matmul_dtype!r}: Stable-Baselines3 runs float32")
@@ -49,7 +106,6 @@ def sb3_model(cfg: Config, env: Any) -> Any:
     """
     import stable_baselines3 as sb3
     from stable_baselines3.common.logger import Logger
-    from stable_baselines3.common.noise import NormalActionNoise
 
     check_sb3(cfg)
     common: dict[str, Any] = {
@@ -66,27 +122,8 @@ def sb3_model(cfg: Config, env: Any) -> Any:
         "device": "cuda" if cfg.device == "cuda" else "cpu",
         "verbose": 0,
     }
-    model: sb3.SAC | sb3.TD3
-    if cfg.algo == "sac":
-        model = sb3.SAC(
-            "MlpPolicy",
-            env,
-            ent_coef=f"auto_{cfg.init_alpha}" if cfg.autotune else cfg.init_alpha,
-            target_entropy="auto" if cfg.target_entropy is None else cfg.target_entropy,  # auto: -dim(A)
-            target_update_interval=cfg.target_update_interval,
-            **common,
-        )
-    else:
-        act_dim = int(np.prod(env.action_space.shape))
-        model = sb3.TD3(
-            "MlpPolicy",
-            env,
-            action_noise=NormalActionNoise(np.zeros(act_dim), cfg.exploration_noise * np.ones(act_dim)),
-            policy_delay=cfg.policy_delay,
-            target_policy_noise=cfg.policy_noise,
-            target_noise_clip=cfg.noise_clip,
-            **common,
-        )
+    name, cls = sb3_class(cfg)
+    model: sb3.SAC | sb3.TD3 = getattr(sb3, name)("MlpPolicy", env, **cls.settings(cfg, env), **common)
     # a logger with no outputs: left to itself, SB3's learn() makes an empty SB3-<time> folder in the system's
     # temporary directory for every run; the run's results go to its run directory, by dpsac's own writers
     model.set_logger(Logger(folder=None, output_formats=[]))
