@@ -74,6 +74,7 @@ def save_agent_policy(
     run_dir: Path, cfg: Config, spaces: Spaces, params: Sequence[Mapping[str, Any]], step: int
 ) -> None:
     """A run's final deterministic policy, from the agent's policy parameters (JAX or numpy arrays)."""
+    from dpsac.agents import algorithm  # here, not above: dpsac.report imports this module and never the agents
     from dpsac.nets import LOG_STD_MAX, LOG_STD_MIN  # JAX: only the side that trained the policy writes it
 
     layers = [{k: np.asarray(v) for k, v in layer.items()} for layer in params]
@@ -83,7 +84,7 @@ def save_agent_policy(
         {
             "algo": cfg.algo,
             "env": cfg.env,
-            "kind": "deterministic" if cfg.algo == "td3" else "squashed_gaussian",
+            "kind": algorithm(cfg.algo).policy_kind,
             **spaces.to_dict(),
             "n_members": int(layers[0]["w"].shape[0]),
             "hidden": list(cfg.hidden),
@@ -241,7 +242,8 @@ def _load_policy(p: Path) -> Policy:
 def _check_meta(meta: dict[str, Any], path: Path) -> dict[str, Any]:
     """Every field a policy is run by, checked against what it can be: a foreign file is one line, not a
     traceback from the middle of an episode."""
-    from dpsac.config import ALGOS, SELECTS
+    from dpsac.agents import names  # as in save_agent_policy
+    from dpsac.config import SELECTS
 
     def bad(field: str, allowed: str) -> ConfigError:
         value = meta.get(field, "<missing>")
@@ -253,8 +255,8 @@ def _check_meta(meta: dict[str, Any], path: Path) -> dict[str, Any]:
             raise bad(field, "a positive integer")
         return v
 
-    if meta.get("algo") not in ALGOS:
-        raise bad("algo", f"one of {', '.join(ALGOS)}")
+    if meta.get("algo") not in names():
+        raise bad("algo", f"one of {', '.join(names())}")
     if not (isinstance(meta.get("env"), str) and meta["env"]):
         raise bad("env", "the task's Gymnasium id")
     if meta.get("kind") not in KINDS:
