@@ -62,11 +62,11 @@ def random_policy(run_dir: Path, cfg: Config, spaces: Spaces, seed: int) -> list
     """
     import jax.numpy as jnp
 
-    from dpsac.agents import make_agent
+    from dpsac.agents import algorithm, make_agent
     from dpsac.policy import save_agent_policy
 
     k = make_agent(cfg, spaces).k
-    sizes = [spaces.obs_dim, *cfg.hidden, spaces.act_dim * (1 if cfg.algo == "td3" else 2)]
+    sizes = [spaces.obs_dim, *cfg.hidden, spaces.act_dim * (2 if algorithm(cfg.algo).stochastic else 1)]
     rng = np.random.default_rng(seed)
     params = [
         {
