@@ -113,18 +113,35 @@ def check_same(record: Path, retrained: Path) -> None:
 
 
 def retrain(run_path: Path, records: Path, policies: Path) -> Path:
-    """Trains the recorded run again under ``policies``, with its stops, on a free core; returns its directory."""
+    """Trains the recorded run again under ``policies`` on a free core; returns its directory.
+
+    A run whose resumes were exact (config.json's derived.resume) is the run never stopped, so it is trained in
+    one go; one recorded before exact resume existed started a fresh episode at each of its stops, so it is
+    stopped there too and resumed as it was then, its checkpoint's episode and loop state left out."""
     with on_a_free_core():
         from dpsac import train  # JAX is imported here, in the worker, after the run's thread count is known
 
-        saved = json.loads((run_path / "config.json").read_text())["config"]
-        cfg = Config(**{**saved, "out": str(policies)})
-        overwrite = True
+        recorded = json.loads((run_path / "config.json").read_text())
+        cfg = Config(**{**recorded["config"], "out": str(policies)})
         name = run_path.relative_to(records).as_posix()
-        for step in [*stops(records, name, cfg.checkpoint_every), cfg.total_steps]:
+        exact = recorded.get("derived", {}).get("resume") == "exact"
+        overwrite = True
+        for step in [*([] if exact else stops(records, name, cfg.checkpoint_every)), cfg.total_steps]:
+            if not overwrite:
+                forget_episode(policies / run_path.relative_to(records))
             train(dataclasses.replace(cfg, total_steps=step), resume=not overwrite, overwrite=overwrite, progress=False)
             overwrite = False
     return policies / run_path.relative_to(records)
+
+
+def forget_episode(run_dir: Path) -> None:
+    """The newest checkpoint again, without the episode under way and the loop's carry: its resume starts a fresh
+    episode with an empty metric window, as every resume did before checkpoints held them."""
+    from dpsac import runs
+
+    arrays, meta = runs.load_checkpoint(run_dir)
+    arrays = {k: v for k, v in arrays.items() if not k.startswith(("task.", "window.")) and k != "sampled"}
+    runs.save_checkpoint(run_dir, arrays, {k: v for k, v in meta.items() if k not in ("episode_state", "loop")})
 
 
 free_cores: multiprocessing.queues.Queue[int] | queue.Queue[int] | None = None  # a worker's, from its initializer

@@ -469,15 +469,16 @@ def test_killed_sweep_reruns_to_completion_without_training_a_run_twice(tmp_path
 @pytest.mark.slow
 def test_a_failing_variant_does_not_stop_the_others(tmp_path: Path) -> None:
     out = tmp_path / "runs"
-    # tau=5 passes the type check (a float) but not the trainer's: the "bad" arm fails when it starts
-    cmd = sweep_cmd(out, "--algos", "sac", "--seeds", "0", "--variants", "ok", "bad=tau=5", total_steps=300)
+    # a value no check can refuse before the run starts (tau=5 is refused by the plan, before anything runs): a GPU
+    # that is not there is found where the run asks JAX for it, so the "bad" arm fails when it starts
+    cmd = sweep_cmd(out, "--algos", "sac", "--seeds", "0", "--variants", "ok", "bad=device=cuda", total_steps=300)
     result = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert result.returncode == 1, result.stdout + result.stderr
     assert state_of(out / "Hopper-v5" / "ok" / "seed_0") == "done"
     error = (out / "Hopper-v5" / "bad" / "seed_0" / "error.txt").read_text()
-    assert error.startswith("ConfigError: tau=5.0 is invalid: must be in (0, 1]") and "Traceback" in error
+    assert error.startswith("ConfigError: device='cuda' is invalid: JAX sees no GPU") and "Traceback" in error
     assert "1 trained to the end now, 1 failed" in result.stdout
-    assert "failed: Hopper-v5/bad/seed_0: ConfigError: tau=5.0" in result.stdout
+    assert "failed: Hopper-v5/bad/seed_0: ConfigError: device='cuda' is invalid" in result.stdout
     status = subprocess.run(
         [sys.executable, "-m", "dpsac.cli", "sweep", "--status", str(out)], capture_output=True, text=True, check=True
     ).stdout
