@@ -95,7 +95,7 @@ def test_check_prints_the_runs_and_their_cost(tmp_path: Path, capsys: pytest.Cap
     assert main(["study", "check", str(PLANS["1m"]), "--rates-from", str(REPO / "docs/study/runs")]) == 0
     out = capsys.readouterr().out
     assert "runs: 10 = 1 task x 2 labels (sac, dpsac) x 5 seeds, 1,000,000 steps each; dpsac against sac" in out
-    assert "core-hours" in out and "Walker2d-v5 dpsac (10 runs)" in out, out
+    assert "core-hours" in out and "Walker2d-v5 dpsac's recorded runs (10)" in out, out
 
 
 def test_a_plan_without_measured_rates_says_how_to_measure(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -127,9 +127,18 @@ def test_status_reads_the_records_and_the_runs(tmp_path: Path, capsys: pytest.Ca
     (done / "status.json").write_text(json.dumps({"state": "done", "step": 2000}))
     running = tmp_path / "root" / "runs" / "Pendulum-v1" / "dpsac" / "seed_0"
     running.mkdir(parents=True)
-    (running / "status.json").write_text(json.dumps({"state": "interrupted", "step": 700, "total_steps": 2000}))
+    stopped = {
+        "state": "interrupted",
+        "step": 700,
+        "total_steps": 2000,
+        "train_time_s": 70.0,
+        "steps_with_updates": 1500,
+    }
+    (running / "status.json").write_text(json.dumps(stopped))
     assert main(["study", "status", str(plan), "--rates-from", str(REPO / "docs/study/runs")]) == 0
     out = capsys.readouterr().out
     assert "Pendulum-v1/sac/seed_0" in out and "done (committed)" in out
     assert "Pendulum-v1/dpsac/seed_0" in out and "interrupted" in out and "700/2,000" in out
     assert "1 of 4 runs done and committed; 3 to go" in out
+    # the run under way at its own rate, the others at the recorded runs' (none of Pendulum-v1: their algorithm's)
+    assert "Pendulum-v1/dpsac/seed_0 so far" in out and "sac's recorded runs on other tasks" in out, out

@@ -49,9 +49,18 @@ def _hours(cfg: Config, rate: Rate | None, start: int = 0) -> float | None:
     return None if rate is None else rate.seconds * updating_steps(cfg, start) / 3600
 
 
-def _estimate(configs: Sequence[Config], starts: Sequence[int], roots: Sequence[Path], workers: int) -> list[str]:
+def _estimate(
+    configs: Sequence[Config],
+    starts: Sequence[int],
+    roots: Sequence[Path],
+    workers: int,
+    own: Sequence[Rate | None] = (),
+) -> list[str]:
+    """The cost of ``configs`` from ``starts`` on: each at its own measured rate (``own``, a run under way) where
+    it has one, else at the rate of the recorded runs of its task and algorithm."""
     rates = measured_rates(roots)
-    per_run = [(cfg, rate_for(cfg, rates)) for cfg in configs]
+    mine = [*own, *[None] * (len(configs) - len(own))]
+    per_run = [(cfg, r or rate_for(cfg, rates)) for cfg, r in zip(configs, mine, strict=True)]
     hours = [_hours(cfg, r, s) for (cfg, r), s in zip(per_run, starts, strict=True)]
     if any(h is None for h in hours):
         missing = sorted({cfg.algo for (cfg, r) in per_run if r is None})
@@ -60,11 +69,11 @@ def _estimate(configs: Sequence[Config], starts: Sequence[int], roots: Sequence[
             "measure one core with `dpsac bench --only e2e --threads 1`"
         ]
     known = [h for h in hours if h is not None]
-    sources = sorted({f"{r.source} ({r.n} runs)" for _, r in per_run if r is not None})
+    sources = sorted({r.source for _, r in per_run if r is not None})
     return [
         f"cost: {sum(known):.0f} core-hours; {makespan(known, workers):.1f} h of wall time with {workers} runs at a "
-        f"time (one core each), at the training rates of the runs recorded under {', '.join(map(str, roots))}: "
-        + "; ".join(sources),
+        f"time (one core each), at the training rates of {'; '.join(sources)} (recorded under "
+        f"{', '.join(map(str, roots))})",
         "      (training only: evaluations add a few per cent, and a core shared with other work trains slower)",
     ]
 
@@ -102,13 +111,27 @@ def write_plan_page(plan: StudyPlan, out: Path) -> Path:
     return out
 
 
+def _own_rate(run_dir: Path, name: str) -> Rate | None:
+    """A run under way's own training rate, from its status.json, where it has trained long enough to tell."""
+    from dpsac.report.load import read_status
+
+    try:
+        st = read_status(run_dir / "status.json")
+    except ConfigError:
+        return None
+    seconds, steps = (st or {}).get("train_time_s"), (st or {}).get("steps_with_updates")
+    if isinstance(seconds, int | float) and isinstance(steps, int) and steps >= 1000 and seconds > 0:
+        return Rate(seconds / steps, 1, f"{name} so far")
+    return None
+
+
 def status(plan: StudyPlan, rates_from: Sequence[Path]) -> str:
     """Each run's state and step, from the committed records and the study root's runs, and what is left."""
     from dpsac.sweep.records import run_status
 
     repo = repository(plan)
     root = Path(plan.root).expanduser() / "runs"
-    rows, left, starts = [], [], []
+    rows, left, starts, own = [], [], [], []
     for cfg in plan.configs():
         name = runs.run_dir_for(".", cfg).as_posix()
         record = repo / plan.records / name / "status.json"
@@ -119,8 +142,9 @@ def status(plan: StudyPlan, rates_from: Sequence[Path]) -> str:
         rows.append(f"{name:<40} {st.state:<11} {st.step:>9,}/{plan.budget:,}" + (f"  {st.error}" if st.error else ""))
         left.append(cfg)
         starts.append(st.step)
+        own.append(_own_rate(root / name, name))
     done = plan.runs - len(left)
     lines = [*rows, f"{done} of {plan.runs} runs done and committed; {len(left)} to go"]
     if left:
-        lines += _estimate(left, starts, rates_from, plan.workers)
+        lines += _estimate(left, starts, rates_from, plan.workers, own)
     return "\n".join(lines)

@@ -18,7 +18,7 @@ class Rate:
 
     seconds: float
     n: int
-    source: str  # what the rate was measured on: this task, or the algorithm's other tasks
+    source: str  # what the rate was measured on: a run itself, its task's recorded runs, or its algorithm's
 
 
 def measured_rates(roots: Iterable[Path]) -> dict[tuple[str, str], list[float]]:
@@ -44,10 +44,10 @@ def rate_for(cfg: Config, rates: dict[tuple[str, str], list[float]]) -> Rate | N
     """The rate a run of ``cfg`` will train at: its task's and algorithm's, else its algorithm's on other tasks."""
     own = rates.get((cfg.env, cfg.algo))
     if own:
-        return Rate(statistics.median(own), len(own), f"{cfg.env} {cfg.algo}")
+        return Rate(statistics.median(own), len(own), f"{cfg.env} {cfg.algo}'s recorded runs ({len(own)})")
     other = [r for (_, algo), rs in rates.items() if algo == cfg.algo for r in rs]
     if other:
-        return Rate(statistics.median(other), len(other), f"{cfg.algo} on other tasks")
+        return Rate(statistics.median(other), len(other), f"{cfg.algo}'s recorded runs on other tasks ({len(other)})")
     return None
 
 
