@@ -373,3 +373,33 @@ def test_a_run_that_cannot_resume_says_why_in_one_line_and_is_left_as_it_was(
     assert len(lines) == 1 and lines[0].startswith("dpsac: error: "), lines
     assert all(p in lines[0] for p in pieces), lines
     assert tree(run_dir) == before
+
+
+def test_a_sweeps_damaged_events_are_one_line_and_a_line_being_written_is_left_out(tmp_path: Path) -> None:
+    from dpsac.config import ConfigError
+    from dpsac.sweep import read_events
+
+    records = tmp_path / "_sweep"
+    records.mkdir()
+    events = records / "events.jsonl"
+    events.write_text('{"event": "start", "run": "a"}\n{"event": "done", "ru')  # the last one being written
+    assert [e["event"] for e in read_events(tmp_path)] == ["start"]
+    events.write_text('{"event": "start", "run": "a"}\n\x00\x00\x00\n{"event": "done", "run": "a"}\n')
+    with pytest.raises(ConfigError, match=r"events.jsonl is damaged: its line 2 is not a sweep event"):
+        read_events(tmp_path)
+    events.write_bytes(b'{"event": "start"}\n\xff\n')
+    with pytest.raises(ConfigError, match=r"cannot be read as the sweep's events"):
+        read_events(tmp_path)
+
+
+def test_a_sweep_status_with_a_damaged_manifest_lists_the_runs_on_disk(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    (tmp_path / "_sweep").mkdir()
+    (tmp_path / "_sweep" / "manifest.json").write_text('["not", "a", "manifest"]')
+    run = tmp_path / "Hopper-v5" / "sac" / "seed_0"
+    run.mkdir(parents=True)
+    (run / "status.json").write_text(json.dumps({"state": "done", "step": 300, "total_steps": 300}))
+    assert main(["sweep", "--status", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "Hopper-v5/sac/seed_0" in out and "1 runs: 1 done" in out, out

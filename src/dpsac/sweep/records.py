@@ -54,17 +54,37 @@ def log_event(records: Path, event: str, **fields: Any) -> None:
 
 
 def read_events(out: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The sweep's events, in order; a last line without its newline (being written) is left out, and any other
+    line that is not an event is one line naming the file (ConfigError), never a traceback."""
     path = Path(out) / SWEEP_DIR / "events.jsonl"
     if not path.exists():
         return []
-    return [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+    try:
+        text = path.read_bytes().decode()
+    except (OSError, UnicodeDecodeError) as e:
+        raise ConfigError(f"{path} cannot be read as the sweep's events ({e})") from None
+    lines = text.split("\n")
+    events = []
+    for n, line in enumerate(lines[:-1], 1):  # lines[-1]: "" after the last newline, or a line being written
+        if not line.strip():
+            continue
+        try:
+            event = json.loads(line)
+        except ValueError:
+            event = None
+        if not (isinstance(event, dict) and isinstance(event.get("event"), str)):
+            raise ConfigError(f"{path} is damaged: its line {n} is not a sweep event; move the file aside to go on")
+        events.append(event)
+    return events
 
 
 def update_manifest(p: Plan) -> None:
     path = p.records / "manifest.json"
     manifest: dict[str, Any] = {"runs": {}}
     with contextlib.suppress(OSError, ValueError):
-        manifest = runs.read_json(path)
+        read = runs.read_json(path)
+        if isinstance(read, dict) and isinstance(read.get("runs"), dict):  # a damaged one is made again
+            manifest = read
     for cfg in p.configs:
         manifest["runs"][run_name(cfg)] = {
             "env": cfg.env,
@@ -174,7 +194,8 @@ def run_statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
     if not root.is_dir():
         raise ConfigError(f"status: {str(root)!r} is not a directory")
     planned: dict[str, int | None] = {}
-    with contextlib.suppress(OSError, ValueError):
+    with contextlib.suppress(OSError, ValueError, AttributeError, KeyError, TypeError):
+        # a damaged manifest lists no run not yet started: the runs on disk are still listed
         manifest = runs.read_json(root / SWEEP_DIR / "manifest.json")
         planned = {k: v.get("total_steps") for k, v in manifest["runs"].items()}
     for path in root.glob("*/*/seed_*"):
