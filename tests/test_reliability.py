@@ -231,7 +231,9 @@ def test_a_full_disk_leaves_the_previous_checkpoint_intact(tmp_path: Path) -> No
     soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
     resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, hard))
     try:
-        with pytest.raises(CheckpointWriteError, match=r"step 999.*the previous checkpoint is intact"):
+        with pytest.raises(
+            CheckpointWriteError, match=r"step 999.* free on its disk\); the previous checkpoint is intact"
+        ):
             save_checkpoint(d, big, {"step": 999})
     finally:
         resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))

@@ -17,7 +17,7 @@ from safetensors import SafetensorError
 from safetensors.numpy import load_file, save_file
 
 from dpsac.config import ConfigError
-from dpsac.runs.files import CSVLog, WriteError, atomic_write_json, fsync_dir
+from dpsac.runs.files import CSVLog, WriteError, atomic_write_json, free_space, fsync_dir
 
 log = logging.getLogger("dpsac")
 
@@ -63,8 +63,8 @@ def save_checkpoint(run_dir: Path, arrays: dict[str, np.ndarray], meta: dict[str
         shutil.rmtree(tmp, ignore_errors=True)  # give the space back; the older checkpoints are untouched
         reason = e.strerror if isinstance(e, OSError) and e.strerror else str(e)
         raise CheckpointWriteError(
-            f"could not write the checkpoint at step {meta.get('step')} in {str(run_dir)!r}: {reason}; "
-            "the previous checkpoint is intact"
+            f"could not write the checkpoint at step {meta.get('step')} in {str(run_dir)!r}: {reason} "
+            f"({free_space(run_dir)} free on its disk); the previous checkpoint is intact"
         ) from e
     if cur.exists():
         if prev.exists():
