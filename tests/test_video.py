@@ -99,6 +99,29 @@ def test_a_failed_recording_leaves_no_file(gl: None, tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("when", ["append", "close"])
+def test_an_encoder_that_fails_mid_way_is_one_line_and_leaves_no_file(
+    gl: None, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, when: str
+) -> None:
+    class Failing:  # ffmpeg gone half-way: imageio raises its pipe's error, with ffmpeg's output after a newline
+        def append_data(self, frame: object) -> None:
+            if when == "append":
+                raise OSError("[Errno 32] Broken pipe\n\nFFMPEG COMMAND:\nffmpeg -y ...")
+
+        def close(self) -> None:
+            if when == "close":
+                raise RuntimeError("ffmpeg returned exit code 1\nits output")
+
+    monkeypatch.setattr(video, "_writer", lambda path, rate: Failing())
+    env = video.render_env("Hopper-v5", (32, 32))
+    with pytest.raises(ConfigError) as caught, video.record(env, tmp_path / "x.mp4") as recorder:
+        recorder.reset(seed=0)
+    message = str(caught.value)
+    assert "\n" not in message and message.startswith("could not write the video"), message
+    assert ("Broken pipe" if when == "append" else "exit code 1") in message
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_eval_video_command(tmp_path: Path) -> None:
     """`dpsac eval --video` records exactly the episodes it evaluates, and leaves nothing in the working directory."""
     run_dir = tmp_path / "run"

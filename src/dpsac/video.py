@@ -111,7 +111,10 @@ class FrameRecorder(gym.Wrapper):
             raise ConfigError(f"cannot render this task: {e}") from e
         except Exception as e:  # the first render is where an OpenGL that does not work shows
             raise ConfigError(_missing_gl(os.environ.get("MUJOCO_GL", ""), f"{type(e).__name__}: {e}")) from e
-        self.writer.append_data(np.asarray(frame, np.uint8))
+        try:
+            self.writer.append_data(np.asarray(frame, np.uint8))
+        except (OSError, RuntimeError, ValueError) as e:  # the encoder gone mid-way (a full disk, a killed ffmpeg)
+            raise ConfigError(f"could not write the video: {_first_line(e)}") from None
         self.frames += 1
 
     def reset(self, **kwargs: Any) -> Any:
@@ -145,6 +148,12 @@ class GifWriter:
             iio.mimsave(self.path, self.frames, format="GIF", duration=1000 / self.fps, loop=0)
 
 
+def _first_line(e: BaseException) -> str:
+    """An encoder's error in one line: ffmpeg's own output follows its first line."""
+    text = str(e).strip() or type(e).__name__
+    return text.splitlines()[0]
+
+
 def _writer(path: Path, rate: float) -> Any:
     import imageio.v2 as iio
 
@@ -175,9 +184,15 @@ def record(env: gym.Env, path: str | Path, fps: float | None = None) -> Iterator
         yield FrameRecorder(env, writer)
         done = True
     finally:
-        writer.close()
-        env.close()  # free the GL context now: at interpreter exit its destructor fails noisily
-        if done:
-            tmp.replace(path)
-        else:
-            tmp.unlink(missing_ok=True)
+        try:
+            writer.close()
+        except (OSError, RuntimeError, ValueError) as e:  # the encoder's last frames could not be written
+            if done:
+                done = False
+                raise ConfigError(f"could not write the video {str(path)!r}: {_first_line(e)}") from None
+        finally:
+            env.close()  # free the GL context now: at interpreter exit its destructor fails noisily
+            if done:
+                tmp.replace(path)
+            else:
+                tmp.unlink(missing_ok=True)
