@@ -360,3 +360,21 @@ def test_a_disk_that_fills_after_the_first_checkpoint_fails_in_one_line_and_resu
     kept = read_rows(run_dir / "eval.csv")[:1]
     _resume_after_freeing(FillingEnv.filled, argv, run_dir, capsys)
     assert read_rows(run_dir / "eval.csv")[:1] == kept  # the rows up to the checkpoint are the ones written
+
+
+def test_a_sweep_records_a_failure_it_cannot_write_without_a_second_error(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from dpsac import runs
+    from dpsac.runs.files import WriteError
+    from dpsac.sweep import read_events
+    from dpsac.sweep.unit import _record_failure
+
+    def full(path: Path, data: bytes) -> None:
+        raise WriteError(f"could not write {str(path)!r}: No space left on device (0 B free on its disk)")
+
+    monkeypatch.setattr(runs, "atomic_write_bytes", full)
+    run_dir = tmp_path / "Hopper-v5" / "sac" / "seed_0"
+    _record_failure(run_dir, "WriteError: ...", tmp_path / "_sweep", sweep="s", run="Hopper-v5/sac/seed_0", error="x")
+    assert not (run_dir / "error.txt").exists()
+    assert [e["event"] for e in read_events(tmp_path)] == ["failed"]  # the event, an append, still went in

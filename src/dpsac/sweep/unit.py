@@ -82,12 +82,25 @@ def _record_crash(cfg: Config, sweep_id: str, why: str, log: Path | None = None)
     run_dir = runs.run_dir_for(cfg.out, cfg)
     error = f"WorkerDied: {why}"
     log = log or run_log_path(Path(cfg.out) / SWEEP_DIR, name)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    runs.atomic_write_bytes(
-        run_dir / ERROR_FILE, f"{error}\n\nrun {name}, sweep {sweep_id}, {now()}; its log: {log}\n".encode()
+    _record_failure(
+        run_dir,
+        f"{error}\n\nrun {name}, sweep {sweep_id}, {now()}; its log: {log}\n",
+        Path(cfg.out) / SWEEP_DIR,
+        sweep=sweep_id,
+        run=name,
+        error=error,
     )
-    log_event(Path(cfg.out) / SWEEP_DIR, "failed", sweep=sweep_id, run=name, error=error)
     return Outcome(name, "failed", error=error)
+
+
+def _record_failure(run_dir: Path, text: str, records: Path, **event: Any) -> None:
+    """A failed run's error.txt and its event; where even these cannot be written (the full disk that may have
+    failed the run), the sweep's summary still names the failure, so it is not a second error here."""
+    with contextlib.suppress(OSError):
+        run_dir.mkdir(parents=True, exist_ok=True)
+        runs.atomic_write_bytes(run_dir / ERROR_FILE, text.encode())
+    with contextlib.suppress(OSError):
+        log_event(records, "failed", **event)
 
 
 # --- a unit of a sweep: one run, or a population (the seeds of one configuration in one process)
@@ -279,12 +292,11 @@ def _member_end(
         parts = re.split(r"; (?=run diverged at step )", str(e)) if isinstance(e, DivergenceError) else []
         mine = [part for part in parts if where in part]
         error = f"DivergenceError: {mine[0] if mine else f'run diverged at step {step}; diagnostics in {where}'}"
-    run_dir.mkdir(parents=True, exist_ok=True)
     where = f"in a population of seeds {seeds}, sweep {sweep_id}, {now()}; its log: {log_path}"
     if alone:  # a run alone: its log is its own, named after it
         where = f"sweep {sweep_id}, {now()}"
-    runs.atomic_write_bytes(run_dir / ERROR_FILE, f"{error}\n\nrun {name}, {where}\n\n{tb}".encode())
-    log_event(records, "failed", sweep=sweep_id, run=name, step=step, error=error)
+    text = f"{error}\n\nrun {name}, {where}\n\n{tb}"
+    _record_failure(run_dir, text, records, sweep=sweep_id, run=name, step=step, error=error)
     return Outcome(name, "failed", mode, step, last_eval, error, seconds)
 
 
