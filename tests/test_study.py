@@ -78,6 +78,8 @@ def test_the_studies_plans_load_with_their_runs() -> None:
         (("seeds = [0, 1]", "seeds = [0, 0]"), "grid.seeds repeats a value"),
         (('tasks = ["Pendulum-v1"]', 'tasks = ["evil:Task"]'), "a plan file imports nothing"),
         (("budget = 2000", "budget = 0"), "grid.budget=0 is invalid: must be an integer >= 1"),
+        (('tasks = ["Pendulum-v1"]', 'tasks = ["NoSuchTask-v0"]'), "grid.tasks: env='NoSuchTask-v0' is invalid"),
+        (('tasks = ["Pendulum-v1"]', 'tasks = ["CartPole-v1"]'), "grid.tasks: env='CartPole-v1' is invalid: its"),
         (("[grid]", "[grid\n"), "is not a readable TOML file"),
     ],
     ids=lambda v: str(v)[:30],

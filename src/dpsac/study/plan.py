@@ -244,4 +244,11 @@ def load_plan(path: Path) -> StudyPlan:
         lost_checkpoint=_choice(rules, "lost_checkpoint", "rules", LostCheckpoint, "start-again"),
     )
     plan.configs()  # every run's values, checked as `dpsac train` checks them
+    for env_id in plan.tasks:  # an unknown or discrete task, as `dpsac sweep` refuses it, before any run
+        from dpsac.envs import make_env
+
+        try:
+            make_env(env_id)[0].close()
+        except ConfigError as e:
+            raise ConfigError(f"grid.tasks: {e}") from None
     return plan
