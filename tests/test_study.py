@@ -144,3 +144,47 @@ def test_status_reads_the_records_and_the_runs(tmp_path: Path, capsys: pytest.Ca
     assert "1 of 4 runs done and committed; 3 to go" in out
     # the run under way at its own rate, the others at the recorded runs' (none of Pendulum-v1: their algorithm's)
     assert "Pendulum-v1/dpsac/seed_0 so far" in out and "sac's recorded runs on other tasks" in out, out
+
+
+def test_report_gives_the_100k_studys_verdicts_to_the_digit_from_its_records(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    committed = json.loads((REPO / "docs/study/summary.json").read_text())["study"]["tasks"]
+    out = tmp_path / "report"
+    assert main(["study", "report", str(PLANS["100k"]), "--out", str(out), "--no-figures"]) == 0
+    got = json.loads((out / "summary.json").read_text())["study"]
+    assert got["complete"] and not got["interim"] and got["runs_done"] == 80
+    for env, task in committed.items():
+        assert got["tasks"][env]["verdict"] == task["verdict"], env
+        assert got["tasks"][env]["comparison"]["mean_difference"] == task["comparison"]["mean_difference"], env
+    page = (out / "README.md").read_text()
+    assert "Ant-v5: DP-SAC ahead (+59 [+3, +115])" in page and "Interim" not in page
+    assert "Walker2d-v5: DP-SAC behind" not in page and "Walker2d-v5: SAC ahead (-214 [-395, -29])" in page
+
+
+def test_report_refuses_to_judge_before_every_run_is_done(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["study", "report", str(PLANS["1m"]), "--no-figures"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "0 of 10 planned runs are done" in err and "--interim" in err and "\n" not in err
+
+
+def test_an_interim_report_says_so_on_every_page_it_writes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import shutil
+
+    text = SMALL.replace('tasks = ["Pendulum-v1"]', 'tasks = ["Hopper-v5"]').replace(
+        "seeds = [0, 1]", "seeds = [0, 1, 2, 10]"
+    )
+    text = text.replace("budget = 2000", "budget = 100000").replace("steps = 1000", "steps = 25000")
+    plan = _repo(tmp_path, text.replace('records = "records"', 'records = "runs"'))
+    for label in ("sac", "dpsac"):
+        for seed in (0, 1, 2):  # seed 10 has not run yet
+            src = REPO / "docs/study/runs/Hopper-v5" / label / f"seed_{seed}"
+            shutil.copytree(src, plan.parent / "runs" / "Hopper-v5" / label / f"seed_{seed}")
+    assert main(["study", "report", str(plan), "--no-figures"]) == 2
+    assert "6 of 8 planned runs are done (Hopper-v5/sac/seed_10 is not)" in capsys.readouterr().err
+    assert main(["study", "report", str(plan), "--no-figures", "--interim"]) == 0
+    out = plan.parent / "report"
+    for page in ("README.md", "compare.md", "table.md"):
+        assert (out / page).read_text().count("Interim: 6 of 8 planned runs are done") == 1, page
+    study = json.loads((out / "summary.json").read_text())["study"]
+    assert study["interim"] and not study["complete"] and study["tasks"]["Hopper-v5"]["verdict"]

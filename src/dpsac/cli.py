@@ -314,10 +314,11 @@ def _add_study_parser(sub: Any) -> None:
     )
     st.add_argument(
         "action",
-        choices=["check", "plan", "status"],
+        choices=["check", "plan", "status", "report"],
         help="check: validate the plan and print what "
         "it runs and costs; plan: write its plan.md, to commit before the first run; status: each "
-        "run's state and step, what is left and how long it will take",
+        "run's state and step, what is left and how long it will take; report: the verdicts by the plan's rule, "
+        "from the committed records alone, once every run is done",
     )
     st.add_argument("plan", type=Path, help="the plan file, e.g. docs/study/walker2d-1m/plan.toml")
     st.add_argument(
@@ -328,7 +329,14 @@ def _add_study_parser(sub: Any) -> None:
         metavar="DIR",
         help="where the finished runs whose training rates estimate the cost are (default: docs)",
     )
-    st.add_argument("--out", type=Path, help="plan: the page to write (default: plan.md beside the plan file)")
+    st.add_argument(
+        "--out",
+        type=Path,
+        help="plan: the page to write (default: plan.md beside the plan file); report: the directory of the "
+        "results page (default: report/ beside the plan file)",
+    )
+    st.add_argument("--interim", action="store_true", help="report before every run is done, every page saying so")
+    st.add_argument("--no-figures", dest="figures", action="store_false", help="report: tables and summary.json only")
 
 
 def _add_report_parser(sub: Any) -> None:

@@ -234,6 +234,14 @@ def cmd_study(ns: argparse.Namespace) -> int:
     elif ns.action == "plan":
         out = ns.out or ns.plan.with_name("plan.md")
         print(f"{study.write_plan_page(plan, out)}: commit it with {ns.plan} before the first run")
+    elif ns.action == "report":
+        from dpsac.study.report import study_report
+
+        out = ns.out or ns.plan.parent / "report"  # beside the plan, never over a page written by hand
+        summary = study_report(plan, study.repository(plan) / plan.records, out, ns.interim, ns.figures)
+        for env, task in sorted(summary["study"]["tasks"].items()):
+            print(f"{env}: {task['verdict']}")
+        print(f"{out / 'README.md'}" + (" (interim)" if summary["study"]["interim"] else ""))
     else:
         print(study.status(plan, ns.rates_from))
     return 0
