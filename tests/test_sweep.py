@@ -95,6 +95,25 @@ def test_variants_parse_with_commas_inside_values() -> None:
         sweep.parse_variant("../x=tau=0.1")
 
 
+def test_a_variant_naming_its_algo_is_an_arm_of_that_algo_alone(tmp_path: Path) -> None:
+    v = sweep.parse_variant("maxlogp=algo=dpsac,select=max-logp")
+    assert v == sweep.Variant("maxlogp", {"select": "max-logp"}, "dpsac")
+    arms = [sweep.parse_variant("sac=algo=sac"), v]
+    p = sweep.plan(out=tmp_path, algos=["sac", "dpsac"], envs=["Hopper-v5"], seeds=[0, 1], variants=arms)
+    assert [(sweep.run_name(c), c.algo, c.select) for c in p.configs] == [
+        ("Hopper-v5/sac/seed_0", "sac", "min-logp"),
+        ("Hopper-v5/maxlogp/seed_0", "dpsac", "max-logp"),
+        ("Hopper-v5/sac/seed_1", "sac", "min-logp"),
+        ("Hopper-v5/maxlogp/seed_1", "dpsac", "max-logp"),
+    ]
+    with pytest.raises(ConfigError, match=re.escape("variant 'x': algo='td3' is invalid: must be one of --algos")):
+        sweep.plan(
+            out=tmp_path, algos=["sac"], envs=["Hopper-v5"], seeds=[0], variants=[sweep.parse_variant("x=algo=td3")]
+        )
+    with pytest.raises(ConfigError, match="variant 'x' names algo 2 times"):
+        sweep.parse_variant("x=algo=sac,algo=td3")
+
+
 def test_plan_is_seed_major_with_labels_and_one_thread(tmp_path: Path) -> None:
     p = sweep.plan(out=tmp_path, algos=["sac", "td3"], envs=["Hopper-v5"], seeds=[0, 1], overrides={"tau": 0.01})
     assert [sweep.run_name(c) for c in p.configs] == [

@@ -68,7 +68,9 @@ def _add_grid_arguments(grid: Any, presets: Any) -> None:
         default=[],
         metavar="NAME=KEY=VALUE,...",
         help="an ablation axis: each variant, with its overrides, is its own label in <out>/<env>/<label>/seed_<k> "
-        "(NAME, or <algo>-NAME with several algos), e.g. min=select=min-logp max=select=max-logp",
+        "(NAME, or <algo>-NAME with several algos), e.g. min=select=min-logp max=select=max-logp; a variant "
+        "giving algo=ALGO (one of --algos) runs under that algorithm alone, labelled NAME, e.g. --algos sac dpsac "
+        "--variants sac=algo=sac maxlogp=algo=dpsac,select=max-logp",
     )
 
 
@@ -114,7 +116,7 @@ def _add_backend_arguments(where: Any, backends: Any) -> None:
     )
 
 
-def _add_slurm_arguments(sl: Any) -> None:
+def _add_slurm_arguments(sl: Any, wait: bool = True) -> None:
     sl.add_argument("--slurm-partition", metavar="NAME", help="the partition of the jobs (default: Slurm's default)")
     sl.add_argument(
         "--slurm-time",
@@ -133,6 +135,8 @@ def _add_slurm_arguments(sl: Any) -> None:
         metavar="KEY=VALUE",
         help="any other sbatch option, without its dashes, e.g. --slurm-option qos=high --slurm-option account=rl",
     )
+    if not wait:
+        return
     sl.add_argument(
         "--wait",
         action="store_true",
@@ -149,9 +153,11 @@ def add_study_parser(sub: Any) -> None:
     )
     st.add_argument(
         "action",
-        choices=["check", "plan", "status", "report"],
+        choices=["check", "plan", "run", "status", "report"],
         help="check: validate the plan and print what "
-        "it runs and costs; plan: write its plan.md, to commit before the first run; status: each "
+        "it runs and costs; plan: write its plan.md, to commit before the first run; run: train every run not "
+        "done from a clone of the plan's commit outside the work tree, committing each finished run's records "
+        "(rerun to go on); status: each "
         "run's state and step, what is left and how long it will take; report: the verdicts by the plan's rule, "
         "from the committed records alone, once every run is done",
     )
@@ -171,6 +177,22 @@ def add_study_parser(sub: Any) -> None:
         "results page (default: report/ beside the plan file)",
     )
     st.add_argument("--interim", action="store_true", help="report before every run is done, every page saying so")
+    st.add_argument(
+        "--python",
+        type=Path,
+        help="run: train with this interpreter's environment, the clone's source first on its path, instead of "
+        "the clone's own environment made from its lock (default)",
+    )
+    st.add_argument("--dry-run", action="store_true", help="run: the checks and what each run would do, no training")
+    st.add_argument(
+        "--backend",
+        choices=["local", "slurm", "ray"],
+        default="local",
+        help="run: where the runs train, as dpsac sweep's --backend (default: local, the plan's workers on this "
+        "machine); slurm waits for its jobs, so that each finished run's records are committed",
+    )
+    st.add_argument("--address", help="run, ray: the cluster to join, as dpsac sweep's --address")
+    _add_slurm_arguments(st.add_argument_group("run, slurm (--backend slurm): as dpsac sweep's"), wait=False)
     st.add_argument("--no-figures", dest="figures", action="store_false", help="report: tables and summary.json only")
 
 

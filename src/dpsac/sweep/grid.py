@@ -114,12 +114,15 @@ class Variant:
 
     name: str
     overrides: Mapping[str, Any] = field(default_factory=dict)
+    algo: str | None = None  # a variant naming its algorithm is an arm of that one alone, labelled by its name
 
 
 def parse_variant(text: str) -> Variant:
     """``name=key=value,key=value`` (or a bare ``name``, the unchanged configuration under that label).
 
     A comma starts a new assignment only where ``key=`` follows it, so ``hidden=64,64`` stays one value.
+    ``algo=X`` among them makes the variant an arm of algorithm X alone (one of --algos), so that labels of
+    different algorithms (``sac=algo=sac maxlogp=algo=dpsac,select=max-logp``) are one grid.
     """
     name, _, rest = text.partition("=")
     if LABEL_PATTERN.fullmatch(name) is None:
@@ -133,8 +136,12 @@ def parse_variant(text: str) -> Variant:
             items.append(piece)
         else:
             items[-1] += "," + piece
+    algos = [i.partition("=")[2].strip() for i in items if i.partition("=")[0].strip() == "algo"]
+    items = [i for i in items if i.partition("=")[0].strip() != "algo"]
+    if len(algos) > 1:
+        raise ConfigError(f"variant {name!r} names algo {len(algos)} times: give it once")
     try:
-        return Variant(name, parse_overrides(items))
+        return Variant(name, parse_overrides(items), algos[0] if algos else None)
     except ConfigError as e:
         raise ConfigError(f"variant {name!r}: {e}") from None
 
@@ -178,7 +185,8 @@ def plan(
     """The grid as configurations; ConfigError (before anything is written) for bad input.
 
     A preset gives the axes not given. With variants each (algo, variant) pair is one label: the variant's
-    name when there is one algo, else ``<algo>-<name>``. Every run's configuration is validated here, with its
+    name when there is one algo, else ``<algo>-<name>``; a variant naming its algo is paired with that one alone,
+    under its name. Every run's configuration is validated here, with its
     variant's overrides too: a value that no run could start with (``tau=9``) is bad input for the sweep, named
     with its variant, before any run is written. ``impls``: who trains each configuration (dpsac,
     or sb3 for Stable-Baselines3's, labelled sb3-<label>). ``population``: how many seeds of one configuration
@@ -200,6 +208,11 @@ def plan(
         _unique(name, values)
     for a in algos:
         algorithm(a)  # a name not registered is bad input for the sweep
+    for v in variants:
+        if v.algo is not None and v.algo not in algos:
+            raise ConfigError(
+                f"variant {v.name!r}: algo={v.algo!r} is invalid: must be one of --algos ({', '.join(algos)})"
+            )
     _unique("variants", [v.name for v in variants])
     _unique("impls", impls)
     for impl in impls:
@@ -222,11 +235,14 @@ def plan(
     for seed in seeds:
         for env in envs:
             for algo in algos:
-                arms: Sequence[Variant | None] = variants or [None]
+                arms: Sequence[Variant | None] = [v for v in variants if v.algo in (None, algo)] or [None]
+                if variants and arms == [None]:
+                    continue  # every variant names another algorithm
                 for variant, impl in itertools.product(arms, impls):
                     label = None
                     if variant is not None:
-                        label = variant.name if len(algos) == 1 else f"{algo}-{variant.name}"
+                        own = len(algos) == 1 or variant.algo is not None
+                        label = variant.name if own else f"{algo}-{variant.name}"
                         label = f"sb3-{label}" if impl == "sb3" else label
                     cfg = Config(algo=algo, env=env, seed=seed, label=label, impl=impl, **base)  # type: ignore[arg-type]
                     resolve(cfg)  # the grid and --set: a bad value here is bad for the whole sweep
