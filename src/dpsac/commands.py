@@ -242,6 +242,23 @@ def cmd_study(ns: argparse.Namespace) -> int:
         for env, task in sorted(summary["study"]["tasks"].items()):
             print(f"{env}: {task['verdict']}")
         print(f"{out / 'README.md'}" + (" (interim)" if summary["study"]["interim"] else ""))
+    elif ns.action == "run":
+        from dpsac.study.run import run
+
+        return run(plan, study.repository(plan), _backend_args(ns), ns.python, ns.dry_run)
     else:
         print(study.status(plan, ns.rates_from))
     return 0
+
+
+def _backend_args(ns: argparse.Namespace) -> list[str]:
+    """`dpsac study run`'s backend options as the sweep's."""
+    if ns.backend == "local":
+        return []
+    out = ["--backend", ns.backend] + (["--address", ns.address] if ns.address else [])
+    if ns.backend == "slurm":
+        for key in ("partition", "time", "mem", "array_parallelism"):
+            if getattr(ns, f"slurm_{key}") is not None:
+                out += [f"--slurm-{key.replace('_', '-')}", str(getattr(ns, f"slurm_{key}"))]
+        out += [f"--slurm-option={o}" for o in ns.slurm_option] + ["--wait"]
+    return out

@@ -2,7 +2,8 @@
 
 ``dpsac study check PLAN`` validates the plan and prints what it will run and what that costs (core-hours from
 the rates of runs already recorded, wall time for the plan's workers); ``dpsac study plan PLAN`` writes the plan
-page to commit before the first run; ``dpsac study status PLAN`` says where each run stands and what is left.
+page to commit before the first run; ``dpsac study run PLAN`` trains the runs (dpsac.study.run); ``dpsac study
+status PLAN`` says where each run stands and what is left; ``dpsac study report PLAN`` gives the verdicts.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def _n(n: int, word: str) -> str:
 def check(plan: StudyPlan, rates_from: Sequence[Path]) -> str:
     """What the plan runs and costs, in a few lines."""
     repo = repository(plan)
-    commit = plan.commit or f"{_head(repo)} (the current commit, as `dpsac study plan` records it)"
+    commit = plan.commit or f"the commit that commits the plan and its page (the work tree is at {_head(repo)})"
     lines = [
         f"plan {plan.path}: valid",
         f"question: {plan.question}",

@@ -13,6 +13,16 @@ def _steps(steps: tuple[int, ...]) -> str:
     return ", ".join(f"{s:,}" for s in steps)
 
 
+def _code(plan: StudyPlan, commit: str, lock: str) -> str:
+    where = f"installed from its lock (`{lock}`) into the clone's own environment"
+    if plan.commit:
+        return f"commit `{commit}`, {where}"
+    return (
+        f"the commit that commits this page with `{plan.path.name}` (`git log -1 -- {plan.path.name} plan.md`; the "
+        f"work tree was at `{commit}` when the page was written), {where}"
+    )
+
+
 def plan_page(plan: StudyPlan, commit: str, lock: str) -> str:
     """plan.md for ``plan``: what runs, from which code, how each seed is scored and how the verdict is given."""
     b, v = plan.baseline, plan.variant
@@ -40,7 +50,7 @@ def plan_page(plan: StudyPlan, commit: str, lock: str) -> str:
         f"| seeds | {', '.join(map(str, plan.seeds))} for every label on every task: {plan.runs} runs |",
         f"| budget | {plan.budget:,} environment steps |",
         f"| every run | {_options(plan.settings)}; otherwise dpsac's defaults (Table 1) |",
-        f"| code | commit `{commit}`, installed from its lock (`{lock}`) into the clone's own environment |",
+        f"| code | {_code(plan, commit, lock)} |",
         f"| where | `{plan.root}`: the clone, its environment, the runs and the cache, outside the work tree; "
         f"{plan.workers} runs at a time, one core and one XLA thread each |",
         f"| records | `{plan.records}`: each finished run's records, committed as it finishes |",
