@@ -31,6 +31,7 @@ nav:
   - Using a trained agent: using.md
   - Experiments:
       - Sweeps and reports: experiments.md
+      - "Compare your variant with SAC, pre-registered": compare-your-variant.md
       - "The paper's grid on your cluster": cluster.md
       - A scaled reproduction: reproduction/README.md
       - "Measuring overestimation: the bias diagnostic": bias.md

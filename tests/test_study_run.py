@@ -195,3 +195,14 @@ def test_a_study_runs_end_to_end_from_a_clone_and_commits_its_records(
         "sac ahead",
         "no difference shown",
     }
+
+
+def test_the_how_tos_plan_is_valid_and_goes_to_the_sweep_as_two_variants() -> None:
+    plan = load_plan(REPO / "docs/compare-your-variant.toml")
+    assert plan.runs == 10 and {c.total_steps for c in plan.configs()} == {8_000}
+    assert [c.select for c in plan.configs()[:2]] == ["min-logp", "max-logp"]
+    args = sweep_args(plan)
+    assert args[args.index("--variants") + 1 : args.index("--variants") + 3] == [
+        "sac=algo=sac",
+        "maxlogp=algo=dpsac,select=max-logp",
+    ]

@@ -71,8 +71,9 @@ def _estimate(
         ]
     known = [h for h in hours if h is not None]
     sources = sorted({r.source for _, r in per_run if r is not None})
+    total = f"{sum(known):.{0 if sum(known) >= 10 else 1}f}"
     return [
-        f"cost: {sum(known):.0f} core-hours; {makespan(known, workers):.1f} h of wall time with {workers} runs at a "
+        f"cost: {total} core-hours; {makespan(known, workers):.1f} h of wall time with {workers} runs at a "
         f"time (one core each), at the training rates of {'; '.join(sources)} (recorded under "
         f"{', '.join(map(str, roots))})",
         "      (training only: evaluations add a few per cent, and a core shared with other work trains slower)",
