@@ -178,6 +178,13 @@ def add_study_parser(sub: Any) -> None:
     )
     st.add_argument("--interim", action="store_true", help="report before every run is done, every page saying so")
     st.add_argument(
+        "--readme",
+        type=Path,
+        metavar="FILE",
+        help="report: also write the verdicts' block into FILE (a landing page), between the lines "
+        "'<!-- PLAN: dpsac study report --readme writes from here -->' and '<!-- to here -->'",
+    )
+    st.add_argument(
         "--python",
         type=Path,
         help="run: train with this interpreter's environment, the clone's source first on its path, instead of "

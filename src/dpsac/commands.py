@@ -238,7 +238,7 @@ def cmd_study(ns: argparse.Namespace) -> int:
         from dpsac.study.report import study_report
 
         out = ns.out or ns.plan.parent / "report"  # beside the plan, never over a page written by hand
-        summary = study_report(plan, study.repository(plan) / plan.records, out, ns.interim, ns.figures)
+        summary = study_report(plan, study.repository(plan) / plan.records, out, ns.interim, ns.figures, ns.readme)
         for env, task in sorted(summary["study"]["tasks"].items()):
             print(f"{env}: {task['verdict']}")
         print(f"{out / 'README.md'}" + (" (interim)" if summary["study"]["interim"] else ""))

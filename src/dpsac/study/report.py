@@ -1,27 +1,41 @@
 """A study's results page from its committed records alone, by its plan's analysis: each task's verdict on the
-primary score first, then the table, and summary.json with the verdicts; never before every planned run is
-done, unless asked for an interim look, which every page it writes then says."""
+primary score first, then the table with the secondary scores beside it, the curve's story, the curves and the
+bias panels where recorded, the runs that diverged, resumed or started again, and summary.json with the
+verdicts; optionally the verdicts' block of a landing page. Never before every planned run is done, unless asked
+for an interim look, which every page it writes then says."""
 
 from __future__ import annotations
 
 import json
+import math
+import os
 from pathlib import Path
 from typing import Any
 
 from dpsac import runs
-from dpsac.config import ConfigError
-from dpsac.study.plan import StudyPlan
+from dpsac.config import Config, ConfigError
+from dpsac.report.history import fresh_starts, stops
+from dpsac.report.load import RunData, load_runs, read_status
+from dpsac.study.plan import Score, StudyPlan
+from dpsac.study.scores import score_of, verdicts
+
+
+def readme_markers(plan: StudyPlan) -> tuple[str, str]:
+    """The lines between which `--readme` writes the verdicts' block in a landing page."""
+    return f"<!-- {plan.path.as_posix()}: dpsac study report --readme writes from here -->", "<!-- to here -->"
+
+
+def _diverged_dir(records: Path) -> Path:
+    return records.parent / "diverged"  # where `dpsac study run` keeps the runs the trainer stopped as diverged
 
 
 def _records_done(plan: StudyPlan, records: Path) -> tuple[int, list[str]]:
-    """How many planned runs have finished records, and the names of those that have none yet."""
-    from dpsac.report.load import read_status
-
+    """How many planned runs have finished (or diverged) records, and the names of those that have none yet."""
     missing = []
     for cfg in plan.configs():
         name = runs.run_dir_for(".", cfg).as_posix()
-        status = read_status(records / name / "status.json")
-        if not status or status["state"] not in ("done", "diverged"):
+        states = [(read_status(d / name / "status.json") or {}).get("state") for d in (records, _diverged_dir(records))]
+        if "done" not in states and "diverged" not in states:
             missing.append(name)
     return plan.runs - len(missing), missing
 
@@ -30,11 +44,6 @@ def _options(plan: StudyPlan, figures: bool) -> Any:
     from dpsac.report import ReportOptions
     from dpsac.report.compare import LEVEL, PERMUTATIONS
 
-    if plan.primary.kind not in ("window", "at-budget"):
-        raise ConfigError(
-            f"scores.primary.kind={plan.primary.kind!r}: dpsac study report judges a window or the value at the "
-            "budget so far; report this one with dpsac report"
-        )
     if plan.level != LEVEL or plan.permutations != PERMUTATIONS:
         raise ConfigError(
             f"statistics.level={plan.level} and permutations={plan.permutations}: dpsac study report computes "
@@ -51,10 +60,142 @@ def _options(plan: StudyPlan, figures: bool) -> Any:
     )
 
 
-def study_report(plan: StudyPlan, records: Path, out: Path, interim: bool, figures: bool = True) -> dict[str, Any]:
+def _stat(c: dict[str, Any], side: str) -> str:
+    s = c[f"{side}_stat"]
+    sd = "" if s["sd"] is None or (isinstance(s["sd"], float) and math.isnan(s["sd"])) else f" ± {s['sd']:.0f}"
+    return f"{s['mean']:.0f}{sd} ({s['n']})"
+
+
+def _interval(c: dict[str, Any]) -> str:
+    d = c["mean_difference"]
+    return f"{d['point']:+.0f} [{d['low']:+.0f}, {d['high']:+.0f}]"
+
+
+def _score_table(plan: StudyPlan, scored: dict[str, dict[str, Any]], score: Score) -> list[str]:
+    v, b = plan.variant, plan.baseline
+    lines = [
+        f"| task | {b}, mean ± S.D. (n) | {v}, mean ± S.D. (n) | {v} − {b} [95% CI] | IQM ratio [95% CI] | p "
+        "| verdict |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for env in plan.tasks:
+        if env not in scored:
+            lines.append(f"| {env} | not every label scored yet | | | | | |")
+            continue
+        c = scored[env]["comparison"]
+        r, ci = c["iqm_ratio"], c["iqm_ratio_ci"]
+        ratio = "-" if r is None else f"{r:.2f} [{ci['low']:.2f}, {ci['high']:.2f}]"
+        lines.append(
+            f"| {env} | {_stat(c, 'b')} | {_stat(c, 'a')} | {_interval(c)} | {ratio} | {c['iqm_permutation_p']:.2f} "
+            f"| {scored[env]['verdict']} |"
+        )
+    return [f"**{score.describe(plan.budget)[0].upper()}{score.describe(plan.budget)[1:]}**:", "", *lines, ""]
+
+
+def _story(plan: StudyPlan, all_runs: list[RunData]) -> list[str]:
+    """Each label's mean ± S.D. across seeds at the plan's story steps: the curve's story, deciding nothing."""
+    if not plan.story:
+        return []
+    head = "| task | label | " + " | ".join(f"{s:,}" for s in plan.story) + " |"
+    lines = [head, "|---|---|" + "---|" * len(plan.story)]
+    for env in plan.tasks:
+        for label in plan.labels:
+            cells = []
+            for step in plan.story:
+                xs = [
+                    x
+                    for r in all_runs
+                    if r.env == env
+                    and r.label == label
+                    and (x := score_of(r, Score("at", step), plan.budget)) is not None
+                ]
+                sd = f" ± {_sd(xs):.0f}" if len(xs) > 1 else ""
+                cells.append(f"{sum(xs) / len(xs):.0f}{sd} ({len(xs)})" if xs else "-")
+            lines.append(f"| {env} | {label} | " + " | ".join(cells) + " |")
+    return [
+        "The curve's story, deciding nothing: each label's evaluation return at these steps, mean ± S.D. (seeds):",
+        "",
+        *lines,
+        "",
+    ]
+
+
+def _sd(xs: list[float]) -> float:
+    m = sum(xs) / len(xs)
+    return math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
+
+
+def _history(plan: StudyPlan, records: Path, all_runs: list[RunData]) -> list[str]:
+    """The runs stopped and resumed from a checkpoint, and those started again from step 0 (the plan's rules)."""
+    resumed, again = [], []
+    for run in sorted(all_runs, key=lambda r: (r.env, r.label, r.seed)):
+        base = records if run.path.is_relative_to(records) else _diverged_dir(records)
+        name = run.path.relative_to(base).as_posix()
+        config = runs.read_json(run.path / "config.json")
+        every = int(config.get("config", {}).get("checkpoint_every") or Config().checkpoint_every)
+        points = stops(base, name, every)
+        if points:
+            resume = str(config.get("derived", {}).get("resume", "fresh-episode"))
+            how = "its episode in progress going on" if resume == "exact" else "a fresh episode each time"
+            resumed.append(f"{name} (from step {', '.join(f'{p:,}' for p in points)}; {how})")
+        if fresh_starts(base, name) > 1:
+            again.append(name)
+    lines = ["Runs stopped and resumed from a checkpoint: " + ("; ".join(resumed) if resumed else "none") + "."]
+    if again:
+        lines += ["", "Runs started again from step 0, their checkpoint lost: " + "; ".join(again) + "."]
+    return [*lines, ""]
+
+
+def _diverged_lines(primary: dict[str, dict[str, Any]]) -> list[str]:
+    notes = [n for task in primary.values() for n in task["diverged"]]
+    if not notes:
+        return []
+    twice = [env for env, task in primary.items() if "lowest" in task]
+    lines = [
+        "Runs the trainer stopped as diverged, which the plan counts as results, never trained again: "
+        + "; ".join(notes)
+        + "."
+    ]
+    for env in twice:
+        low = primary[env]["lowest"]
+        lines.append(
+            f"On {env} a diverged run reached no score: with it scored as the task's lowest score, "
+            f"{low['verdict']} ({_interval(low['comparison'])})."
+        )
+    return [*lines, ""]
+
+
+def _readme_block(plan: StudyPlan, primary: dict[str, dict[str, Any]], done: int, page: str) -> list[str]:
+    answer = "; ".join(f"{env}: {t['verdict']} ({_interval(t['comparison'])})" for env, t in primary.items())
+    first = "" if done == plan.runs else f"So far ({done} of {plan.runs} runs done, no verdict final): "
+    return [
+        f"{first}{plan.variant} − {plan.baseline}, {plan.primary.describe(plan.budget)}: {answer}. [The study]({page})."
+    ]
+
+
+def _markers_in(path: Path, plan: StudyPlan) -> str:
+    """``path``'s text, refused in one line where it lacks the plan's markers."""
+    start, end = readme_markers(plan)
+    text = path.read_text() if path.is_file() else ""
+    if start not in text or end not in text.split(start, 1)[1]:
+        raise ConfigError(f"readme={str(path)!r} is invalid: it lacks the lines {start!r} and {end!r}")
+    return text
+
+
+def write_readme(path: Path, plan: StudyPlan, block: list[str]) -> None:
+    """The verdicts' block between the plan's markers in ``path``, the rest of the file as it was."""
+    start, end = readme_markers(plan)
+    head, rest = _markers_in(path, plan).split(start, 1)
+    runs.atomic_write_bytes(
+        path, (head + start + "\n" + "\n".join(block) + "\n" + end + rest.split(end, 1)[1]).encode()
+    )
+
+
+def study_report(
+    plan: StudyPlan, records: Path, out: Path, interim: bool, figures: bool = True, readme: Path | None = None
+) -> dict[str, Any]:
     """The results page (README.md), the report's files and summary.json with the verdicts, into ``out``."""
     from dpsac.report import make_report
-    from dpsac.report.compare import leader, signed_interval
 
     done, missing = _records_done(plan, records)
     if missing and not interim:
@@ -62,15 +203,16 @@ def study_report(plan: StudyPlan, records: Path, out: Path, interim: bool, figur
             f"{done} of {plan.runs} planned runs are done ({missing[0]} is not): a study is judged once every run "
             "is; --interim writes an interim look, marked so on every page"
         )
+    if readme is not None:
+        _markers_in(readme, plan)  # before anything is computed
     summary = make_report(records, out, _options(plan, figures))
-    pair = (plan.variant, plan.baseline)
-    verdicts = {
-        c["env"]: {"verdict": leader(c), "diff": c["mean_difference"], "comparison": c}
-        for c in summary["comparisons"]
-        if (c["a"], c["b"]) == pair and c["budget"] == plan.budget and c["env"] in plan.tasks
-    }
+    diverged = _diverged_dir(records)
+    all_runs = load_runs(records) + (load_runs(diverged) if diverged.is_dir() and any(diverged.iterdir()) else [])
+    primary = verdicts(plan, all_runs, plan.primary)
+    secondary = [(s, verdicts(plan, all_runs, s)) for s in plan.secondary]
     banner = [f"**Interim: {done} of {plan.runs} planned runs are done; nothing here is the study's answer.**", ""]
-    answer = "; ".join(f"{env}: {v['verdict']} ({signed_interval(v['diff'])})" for env, v in sorted(verdicts.items()))
+    answer = "; ".join(f"{env}: {t['verdict']} ({_interval(t['comparison'])})" for env, t in sorted(primary.items()))
+    bias = [f for f in summary["files"] if f == "bias.md"]
     lines = [
         f"# {plan.question}",
         "",
@@ -78,15 +220,22 @@ def study_report(plan: StudyPlan, records: Path, out: Path, interim: bool, figur
         f"By the plan's rule ([plan.md](plan.md)), on {plan.primary.describe(plan.budget)}, {plan.variant} − "
         f"{plan.baseline} with its 95% stratified bootstrap interval: {answer or 'no task has both labels yet'}.",
         "",
-        "| task | verdict | difference [95% CI] | seeds (variant, baseline) |",
-        "|---|---|---|---|",
+        *_score_table(plan, primary, plan.primary),
         *(
-            f"| {env} | {v['verdict']} | {signed_interval(v['diff'])} | {v['comparison']['a_stat']['n']}, "
-            f"{v['comparison']['b_stat']['n']} |"
-            for env, v in sorted(verdicts.items())
+            line
+            for s, scored in secondary
+            for line in ["Reported beside it, deciding nothing.", "", *_score_table(plan, scored, s)]
         ),
-        "",
-        "The comparison in full: [compare.md](compare.md); the curves: `curves.png`; every number: `summary.json`.",
+        *_story(plan, all_runs),
+        *(
+            ["![The curves: each label's mean evaluation return, its 95% bootstrap band](curves.png)", ""]
+            if "curves.png" in summary["files"]
+            else []
+        ),
+        *(["The bias diagnostic through the runs: [bias.md](bias.md).", ""] if bias else []),
+        *_diverged_lines(primary),
+        *_history(plan, records, all_runs),
+        "The comparison in full: [compare.md](compare.md); every number: `summary.json`.",
         "",
         "From the records alone, again:",
         "",
@@ -95,10 +244,14 @@ def study_report(plan: StudyPlan, records: Path, out: Path, interim: bool, figur
         "```",
         "",
     ]
-    study = {"complete": not missing, "interim": bool(missing), "runs_done": done, "runs": plan.runs}
     summary["study"] = {
-        **study,
-        "tasks": {env: {"verdict": v["verdict"], "comparison": v["comparison"]} for env, v in verdicts.items()},
+        "complete": not missing,
+        "interim": bool(missing),
+        "runs_done": done,
+        "runs": plan.runs,
+        "primary": plan.primary.describe(plan.budget),
+        "tasks": primary,
+        "secondary": [{"score": s.describe(plan.budget), "tasks": scored} for s, scored in secondary],
     }
     runs.atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     runs.atomic_write_bytes(out / "README.md", "\n".join(lines).encode())
@@ -107,4 +260,7 @@ def study_report(plan: StudyPlan, records: Path, out: Path, interim: bool, figur
             if name.endswith(".md"):
                 page = out / name
                 runs.atomic_write_bytes(page, ("\n".join(banner) + "\n" + page.read_text()).encode())
+    if readme is not None:
+        page = os.path.relpath((out / "README.md").resolve(), readme.resolve().parent)
+        write_readme(readme, plan, _readme_block(plan, primary, done, Path(page).as_posix()))
     return summary
