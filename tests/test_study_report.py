@@ -147,15 +147,15 @@ def test_the_readme_block_is_written_between_the_plans_markers(
     readme.write_text("# A project\n\nbefore\n")
     assert main(["study", "report", str(plan), "--no-figures", "--readme", str(readme)]) == 2
     assert "it lacks the lines '<!-- " in capsys.readouterr().err and not (plan.parent / "report").exists()
-    start = f"<!-- {plan.as_posix()}: dpsac study report --readme writes from here -->"
+    start = "<!-- plan.toml: dpsac study report --readme writes from here -->"  # the plan's path in its repository
     readme.write_text(f"# A project\n\n{start}\nold\n<!-- to here -->\n\nafter\n")
     assert main(["study", "report", str(plan), "--no-figures", "--readme", str(readme)]) == 0
     text = readme.read_text()
     assert (
-        text.startswith(f"# A project\n\n{start}\ndpsac − sac, each seed's mean evaluation return")
+        text.startswith(f"# A project\n\n{start}\nAt 100,000 steps, by the plan's rule on each seed's mean")
         and "old" not in text
     )
-    assert "Hopper-v5: DP-SAC ahead (+1000 [" in text and "[The study](report/README.md)." in text
+    assert "| Hopper-v5 | 210 ± 16 (5) | 1210 ± 16 (5) | +1000 [" in text and "[the study](report/README.md)." in text
     assert text.endswith("<!-- to here -->\n\nafter\n")
 
 

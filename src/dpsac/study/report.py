@@ -16,13 +16,23 @@ from dpsac import runs
 from dpsac.config import Config, ConfigError
 from dpsac.report.history import fresh_starts, stops
 from dpsac.report.load import RunData, load_runs, read_status
+from dpsac.report.stats import display
 from dpsac.study.plan import Score, StudyPlan
 from dpsac.study.scores import score_of, verdicts
+
+FIGURES = (  # the report's figures, where it drew them
+    ("curves.png", "The curves: each label's mean evaluation return over its seeds, shaded its 95% bootstrap band"),
+    ("aggregate.png", "Across the tasks: the probability of improvement and the aggregate IQM of normalised scores"),
+    ("bias.png", "The bias diagnostic through the runs, each task divided by its mean |realised return|"),
+)
 
 
 def readme_markers(plan: StudyPlan) -> tuple[str, str]:
     """The lines between which `--readme` writes the verdicts' block in a landing page."""
-    return f"<!-- {plan.path.as_posix()}: dpsac study report --readme writes from here -->", "<!-- to here -->"
+    from dpsac.study import repository
+
+    name = plan.path.resolve().relative_to(repository(plan).resolve()).as_posix()  # however the path was given
+    return f"<!-- {name}: dpsac study report --readme writes from here -->", "<!-- to here -->"
 
 
 def _diverged_dir(records: Path) -> Path:
@@ -165,12 +175,45 @@ def _diverged_lines(primary: dict[str, dict[str, Any]]) -> list[str]:
     return [*lines, ""]
 
 
-def _readme_block(plan: StudyPlan, primary: dict[str, dict[str, Any]], done: int, page: str) -> list[str]:
-    answer = "; ".join(f"{env}: {t['verdict']} ({_interval(t['comparison'])})" for env, t in primary.items())
-    first = "" if done == plan.runs else f"So far ({done} of {plan.runs} runs done, no verdict final): "
-    return [
-        f"{first}{plan.variant} − {plan.baseline}, {plan.primary.describe(plan.budget)}: {answer}. [The study]({page})."
+def across(plan: StudyPlan, summary: dict[str, Any]) -> dict[str, Any] | None:
+    """Across the tasks: P(variant > baseline) with its interval, and its verdict by the same rule against 0.5."""
+    if len(plan.tasks) < 2:
+        return None
+    found = [
+        e
+        for e in (summary.get("aggregate") or {}).get("probability_of_improvement", [])
+        if (e["x"], e["y"]) == (plan.variant, plan.baseline)
     ]
+    if not found:
+        return None
+    p, (lo, hi) = found[0]["p"], found[0]["ci95"]
+    v, b = display(plan.variant), display(plan.baseline)
+    verdict = f"{v} ahead" if lo > 0.5 else f"{b} ahead" if hi < 0.5 else "no difference shown"
+    return {"p": p, "ci95": [lo, hi], "verdict": verdict, "text": f"P({v} > {b}) = {p:.2f} [{lo:.2f}, {hi:.2f}]"}
+
+
+def _readme_block(
+    plan: StudyPlan, primary: dict[str, dict[str, Any]], over: dict[str, Any] | None, done: int, page: str
+) -> list[str]:
+    """The landing page's verdicts: a sentence, then the primary score's table, then the link to the study."""
+    v, b = display(plan.variant), display(plan.baseline)
+    first = f"At {plan.budget:,} steps" if done == plan.runs else f"So far ({done} of {plan.runs} runs done)"
+    lines = [
+        f"{first}, by the plan's rule on {plan.primary.describe(plan.budget)}"
+        + (f"; across the tasks {over['text']}, {over['verdict']}" if over else "")
+        + ":",
+        "",
+        f"| task | {b}, mean ± S.D. (n) | {v}, mean ± S.D. (n) | {v} − {b} [95% CI] | verdict |",
+        "|---|---|---|---|---|",
+    ]
+    for env in plan.tasks:
+        t = primary.get(env)
+        if t is None:
+            lines.append(f"| {env} | not scored yet | | | |")
+            continue
+        c = t["comparison"]
+        lines.append(f"| {env} | {_stat(c, 'b')} | {_stat(c, 'a')} | {_interval(c)} | {t['verdict']} |")
+    return [*lines, "", f"The table in full, the curves and the plan fixed in advance: [the study]({page})."]
 
 
 def _markers_in(path: Path, plan: StudyPlan) -> str:
@@ -209,6 +252,7 @@ def study_report(
     diverged = _diverged_dir(records)
     all_runs = load_runs(records) + (load_runs(diverged) if diverged.is_dir() and any(diverged.iterdir()) else [])
     primary = verdicts(plan, all_runs, plan.primary)
+    over = across(plan, summary)
     secondary = [(s, verdicts(plan, all_runs, s)) for s in plan.secondary]
     banner = [f"**Interim: {done} of {plan.runs} planned runs are done; nothing here is the study's answer.**", ""]
     answer = "; ".join(f"{env}: {t['verdict']} ({_interval(t['comparison'])})" for env, t in sorted(primary.items()))
@@ -251,6 +295,7 @@ def study_report(
         "runs": plan.runs,
         "primary": plan.primary.describe(plan.budget),
         "tasks": primary,
+        "across": over,
         "secondary": [{"score": s.describe(plan.budget), "tasks": scored} for s, scored in secondary],
     }
     runs.atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
@@ -262,5 +307,5 @@ def study_report(
                 runs.atomic_write_bytes(page, ("\n".join(banner) + "\n" + page.read_text()).encode())
     if readme is not None:
         page = os.path.relpath((out / "README.md").resolve(), readme.resolve().parent)
-        write_readme(readme, plan, _readme_block(plan, primary, done, Path(page).as_posix()))
+        write_readme(readme, plan, _readme_block(plan, primary, over, done, Path(page).as_posix()))
     return summary
