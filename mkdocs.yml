@@ -22,7 +22,7 @@ nav:
       - "The study's log": study/log.md
       - "At 1M steps, Walker2d-v5: the plan": study/walker2d-1m/plan.md
       - "At 1M steps, Walker2d-v5: the log": study/walker2d-1m/log.md
-      - Trained agents: agents.md
+      - Trained agents: trained.md
   - The algorithm:
       - What DP-SAC changes: algorithm.md
       - The specification: specification.md

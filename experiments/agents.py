@@ -1,7 +1,7 @@
 """The project's trained agents: the median seed's final policy of each task and label of a study.
 
-    python experiments/agents.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out agents]
-        [--page docs/agents.md] [--videos docs/img/agents [--gif TASK...]]
+    python experiments/agents.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out trained]
+        [--page docs/trained.md] [--videos docs/img/agents [--gif TASK...]]
         [--retrain DIR [--workers 2] [--keep-unmatched]]
 
 For each task and label of the records folders (each with all its labels, or FOLDER:LABEL for that one), the
@@ -434,8 +434,8 @@ def main() -> None:
         help="records folders, each with all its labels or one (e.g. docs/parity/runs:td3); default docs/study/runs",
     )
     parser.add_argument("--policies", type=Path, required=True, help="the run directories with their policies")
-    parser.add_argument("--out", type=Path, default=Path("agents"))
-    parser.add_argument("--page", type=Path, default=Path("docs/agents.md"))
+    parser.add_argument("--out", type=Path, default=Path("trained"))
+    parser.add_argument("--page", type=Path, default=Path("docs/trained.md"))
     parser.add_argument("--videos", type=Path, help="write each task's DP-SAC agent playing here (WebM)")
     parser.add_argument("--gif", nargs="*", default=[], metavar="TASK", help="and for these tasks a GIF too")
     parser.add_argument("--retrain", type=Path, metavar="DIR", help="retrain here the chosen runs lacking a policy")

@@ -323,7 +323,7 @@ def video_lines(out: Path, videos: Path) -> list[str]:
         for env, v in found
     )
     return [
-        "Each task's DP-SAC agent (the seed with the median score; all of them: [trained agents](../agents.md)), "
+        "Each task's DP-SAC agent (the seed with the median score; all of them: [trained agents](../trained.md)), "
         "up to 10 seconds from the initial state of its last evaluation's first episode:",
         "",
         tags,

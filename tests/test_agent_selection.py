@@ -270,10 +270,10 @@ def test_the_page_plays_each_tasks_dpsac_agent_from_where_it_is_written(tmp_path
     agent = {"task": "Hopper-v5", "seed": 3, "picked_from": 10, "steps": 100_000, "records": "r"}
     agent |= {"return_mean": 730.6, "return_std": 167.2, "returns": [680.2]}
     found = [{**agent, "label": "sac"}, {**agent, "label": "dpsac"}]
-    text = agents_script.page(found, Path("agents"), Path("docs/agents.md"), Path("docs/img/agents"))
+    text = agents_script.page(found, Path("trained"), Path("docs/trained.md"), Path("docs/img/agents"))
     assert text.count("<video ") == 1  # DP-SAC's alone
     assert '<video src="img/agents/Hopper-v5.webm" title="Hopper-v5"' in text  # relative to docs/
-    assert "<video " not in agents_script.page(found, Path("agents"), Path("docs/agents.md"), None)
+    assert "<video " not in agents_script.page(found, Path("trained"), Path("docs/trained.md"), None)
 
 
 def test_each_video_is_a_short_clip_and_a_gif_only_where_asked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -281,7 +281,7 @@ def test_each_video_is_a_short_clip_and_a_gif_only_where_asked(tmp_path: Path, m
 
     monkeypatch.setenv("MUJOCO_GL", "")  # dpsac.video chooses, as for a user who set nothing
     monkeypatch.setattr(agents_script, "CLIP_SECONDS", 0.1)  # 12 of Hopper-v5's 125 frames a second, not 10 s
-    td3 = Path(__file__).resolve().parents[1] / "agents" / "Hopper-v5" / "td3"
+    td3 = Path(__file__).resolve().parents[1] / "trained" / "Hopper-v5" / "td3"
     shutil.copytree(td3, tmp_path / "agents" / "Hopper-v5" / "dpsac")
     shown = [{**json.loads((td3 / "agent.json").read_text()), "label": "dpsac"}]
     agents_script.videos(shown, tmp_path / "agents", tmp_path / "v", [])

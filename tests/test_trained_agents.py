@@ -1,4 +1,4 @@
-"""The trained agents under agents/ load by path and replay the first episodes of their recorded evaluation."""
+"""The trained agents under trained/ load by path and replay the first episodes of their recorded evaluation."""
 
 from __future__ import annotations
 
@@ -17,14 +17,14 @@ from dpsac.evaluate import eval_seed, run_episodes
 
 from helpers import dpsac_eval
 
-AGENTS = Path(os.environ.get("DPSAC_AGENTS", Path(__file__).resolve().parent.parent / "agents"))
+AGENTS = Path(os.environ.get("DPSAC_AGENTS", Path(__file__).resolve().parent.parent / "trained"))
 TASKS = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
 LABELS = ("dpsac", "sac")
 SEEDS = 10  # per task and label in the study (docs/study/plan.md)
 EPISODES = 5  # the first 5 of the recorded evaluation's 10 episodes, replayed from the same initial states
 FOLDERS = sorted(d for d in AGENTS.glob("*/*") if (d / "agent.json").exists())
 STUDY = Path(__file__).resolve().parent.parent / "docs" / "study" / "runs"
-PAGE = Path(__file__).resolve().parent.parent / "docs" / "agents.md"  # experiments/agents.py writes it last
+PAGE = Path(__file__).resolve().parent.parent / "docs" / "trained.md"  # experiments/agents.py writes it last
 
 
 def finished_sets() -> dict[str, list[Path]]:
@@ -58,7 +58,7 @@ def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_
     names = [f"{d.parent.name}/{d.name}" for d in FOLDERS]
     assert "Hopper-v5/td3" in names and set(names) <= {"Hopper-v5/td3", *sets}, (names, sorted(sets))
     if PAGE.exists():
-        listed = re.findall(r"\| `agents/([^`]+)` \|", PAGE.read_text())
+        listed = re.findall(r"\| `trained/([^`]+)` \|", PAGE.read_text())
         assert listed == names, (listed, names)
         if len(sets) == len(TASKS) * len(LABELS):
             assert names == sorted({"Hopper-v5/td3", *sets})
