@@ -4,7 +4,7 @@
 #   bash experiments/study.sh       start it, or go on after any interruption (finished runs are skipped,
 #                                   unfinished ones resume from their checkpoints on this machine)
 # STUDY_ROOT (default ~/study) holds the clone of the planned commit, its environment, the runs and the cache; the
-# final policies stay beside the runs there (experiments/agents.py --retrain trains a lost one again).
+# final policies stay beside the runs there (experiments/make_trained.py --retrain trains a lost one again).
 set -euo pipefail
 export STUDY_COMMIT=13148bfd130247361ba6f5559ec868a912b707bc  # the code version the plan fixes
 export STUDY_ROOT=${STUDY_ROOT:-$HOME/study}

@@ -26,7 +26,7 @@ diverged=$( (grep -l '"state": "diverged"' docs/study/diverged/*/*/seed_*/status
   exit 1
 }
 export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
-"$PY" experiments/agents.py docs/study/runs docs/parity/runs:td3 --policies "$ROOT/runs" --retrain "$ROOT/retrain" \
+"$PY" experiments/make_trained.py docs/study/runs docs/parity/runs:td3 --policies "$ROOT/runs" --retrain "$ROOT/retrain" \
   --keep-unmatched --out trained --page docs/trained.md --videos docs/img/agents --gif HalfCheetah-v5
 "$PY" experiments/study_report.py docs/study/runs --out docs/study --readme README.md
 .venv/bin/dpsac report docs/study/runs --out docs/study/at-steps --budgets 50000 100000 --compare dpsac:sac

@@ -11,9 +11,9 @@ them), the figures, the permutation p-values, the runs that were stopped and res
 reproducibility check against the earlier records of some of its seeds (EARLIER), and the commands; and the
 verdicts, in the plan's words, into OUT/summary.json under "study". Whatever follows the marker line in an existing
 README.md (the hand-written part of the page) is kept as it is. Each task's video of its DP-SAC agent
-(VIDEOS/<task>.webm, written by experiments/agents.py) is embedded where it exists. With --readme, the block between
-README_START and README_END in that file becomes the short table of the verdicts, for the project's landing page.
-The runs the trainer stopped as diverged, whose records experiments/study.sh keeps apart (DIVERGED), are scored by
+(VIDEOS/<task>.webm, written by experiments/make_trained.py) is embedded where it exists. With --readme, the block
+between README_START and README_END in that file becomes the short table of the verdicts, for the project's landing
+page. The runs the trainer stopped as diverged, whose records experiments/study.sh keeps apart (DIVERGED), are scored by
 the plan's rule for them.
 """
 

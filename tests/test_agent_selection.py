@@ -1,4 +1,5 @@
-"""experiments/agents.py on records written by hand: which seed becomes a task's trained agent, and what it copies."""
+"""experiments/make_trained.py on records written by hand: which seed becomes a task's trained agent, and what it
+copies."""
 
 from __future__ import annotations
 
@@ -21,11 +22,11 @@ from dpsac.report.history import stops
 
 from helpers import write_run
 
-SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "agents.py"
-_spec = importlib.util.spec_from_file_location("agents_script", SCRIPT)
+SCRIPT = Path(__file__).resolve().parents[1] / "experiments" / "make_trained.py"
+_spec = importlib.util.spec_from_file_location("make_trained", SCRIPT)
 assert _spec is not None and _spec.loader is not None
-agents_script = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(agents_script)
+make_trained = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(make_trained)
 
 
 def _argv(records: Path | str, policies: Path, out: Path, page: Path, *extra: str) -> list[str]:
@@ -39,7 +40,7 @@ def agents(records: Path | str, policies: Path, out: Path, page: Path, *extra: s
     with contextlib.redirect_stdout(stdout), contextlib.redirect_stderr(stderr):
         saved, sys.argv = sys.argv, [str(SCRIPT), *argv]
         try:
-            agents_script.main()
+            make_trained.main()
         except SystemExit as e:
             if isinstance(e.code, str):  # what the interpreter prints to stderr, with status 1
                 print(e.code, file=sys.stderr)
@@ -137,7 +138,8 @@ def test_a_folder_with_a_label_gives_that_label_alone_and_a_label_in_two_folders
     assert gone.returncode != 0 and "seed_6' lacks policy.json, policy.safetensors" in gone.stderr, gone.stderr
     refused = agents(study, policies, out, tmp_path / "b.md", f"{parity}:sac")
     assert refused.returncode != 0 and not (tmp_path / "b.md").exists()
-    assert refused.stderr.strip() == f"agents: Hopper-v5 sac is in both {str(study)!r} and {str(parity)!r}: name one"
+    both = f"Hopper-v5 sac is in both {str(study)!r} and {str(parity)!r}: name one"
+    assert refused.stderr.strip() == f"make_trained: {both}"
     bad = agents(study, policies, out, tmp_path / "b.md", f"{parity}:")
     assert bad.returncode == 2 and f"'{parity}:' is neither FOLDER nor FOLDER:LABEL" in bad.stderr
     workers = agents(study, policies, out, tmp_path / "b.md", "--workers", "0")
@@ -150,8 +152,8 @@ def test_a_run_without_its_policy_is_one_line_naming_it(tmp_path: Path) -> None:
     done = agents(records, policies, tmp_path / "agents", tmp_path / "a.md")
     assert done.returncode != 0 and not (tmp_path / "a.md").exists()
     assert done.stderr.strip().splitlines() == [
-        f"agents: policies={str(policies)!r} is invalid: {str(policies / 'Hopper-v5' / 'sac' / 'seed_0')!r} lacks "
-        "policy.json, policy.safetensors (--retrain DIR trains it again)"
+        f"make_trained: policies={str(policies)!r} is invalid: {str(policies / 'Hopper-v5' / 'sac' / 'seed_0')!r} "
+        "lacks policy.json, policy.safetensors (--retrain DIR trains it again)"
     ]
 
 
@@ -161,7 +163,7 @@ def test_a_gif_of_a_task_without_a_dpsac_agent_is_one_line_naming_the_tasks_that
     argv = (records, tmp_path / "policies", tmp_path / "agents", tmp_path / "a.md", "--videos", str(tmp_path / "v"))
     done = agents(*argv, "--gif", "Hoper-v5")
     assert done.returncode != 0 and not (tmp_path / "a.md").exists()
-    assert done.stderr.strip() == "agents: --gif Hoper-v5 is invalid: the tasks with a DP-SAC agent are Hopper-v5"
+    assert done.stderr.strip() == "make_trained: --gif Hoper-v5 is invalid: the tasks with a DP-SAC agent are Hopper-v5"
 
 
 def _sweep(out: Path) -> list[str]:
@@ -251,15 +253,15 @@ def test_a_run_without_its_policy_is_trained_again_through_its_stops_into_the_sa
 def test_each_retraining_takes_a_free_core_of_its_own_and_gives_it_back(monkeypatch: pytest.MonkeyPatch) -> None:
     # dpsac pins a run with threads=1 to the first usable core: two workers left to it would share one core
     usable = sorted(os.sched_getaffinity(0))
-    cores = agents_script.worker_cores(len(usable) + 1)
+    cores = make_trained.worker_cores(len(usable) + 1)
     assert cores == [*usable, usable[0]]  # each core in turn, then round again
     given: queue.Queue[int] = queue.Queue()
     given.put(usable[-1])
     saved = os.sched_getaffinity(0)
-    monkeypatch.setattr(agents_script, "free_cores", None)  # the worker's global, as it was after the test
+    monkeypatch.setattr(make_trained, "free_cores", None)  # the worker's global, as it was after the test
     try:
-        agents_script.keep_free_cores(given)
-        with agents_script.on_a_free_core():
+        make_trained.keep_free_cores(given)
+        with make_trained.on_a_free_core():
             assert os.sched_getaffinity(0) == {usable[-1]} and given.empty()  # taken while it runs
         assert given.get_nowait() == usable[-1]  # and given back for the next retraining's fresh worker
     finally:
@@ -270,22 +272,22 @@ def test_the_page_plays_each_tasks_dpsac_agent_from_where_it_is_written(tmp_path
     agent = {"task": "Hopper-v5", "seed": 3, "picked_from": 10, "steps": 100_000, "records": "r"}
     agent |= {"return_mean": 730.6, "return_std": 167.2, "returns": [680.2]}
     found = [{**agent, "label": "sac"}, {**agent, "label": "dpsac"}]
-    text = agents_script.page(found, Path("trained"), Path("docs/trained.md"), Path("docs/img/agents"))
+    text = make_trained.page(found, Path("trained"), Path("docs/trained.md"), Path("docs/img/agents"))
     assert text.count("<video ") == 1  # DP-SAC's alone
     assert '<video src="img/agents/Hopper-v5.webm" title="Hopper-v5"' in text  # relative to docs/
-    assert "<video " not in agents_script.page(found, Path("trained"), Path("docs/trained.md"), None)
+    assert "<video " not in make_trained.page(found, Path("trained"), Path("docs/trained.md"), None)
 
 
 def test_each_video_is_a_short_clip_and_a_gif_only_where_asked(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import imageio.v2 as iio
 
     monkeypatch.setenv("MUJOCO_GL", "")  # dpsac.video chooses, as for a user who set nothing
-    monkeypatch.setattr(agents_script, "CLIP_SECONDS", 0.1)  # 12 of Hopper-v5's 125 frames a second, not 10 s
+    monkeypatch.setattr(make_trained, "CLIP_SECONDS", 0.1)  # 12 of Hopper-v5's 125 frames a second, not 10 s
     td3 = Path(__file__).resolve().parents[1] / "trained" / "Hopper-v5" / "td3"
     shutil.copytree(td3, tmp_path / "agents" / "Hopper-v5" / "dpsac")
     shown = [{**json.loads((td3 / "agent.json").read_text()), "label": "dpsac"}]
-    agents_script.videos(shown, tmp_path / "agents", tmp_path / "v", [])
+    make_trained.videos(shown, tmp_path / "agents", tmp_path / "v", [])
     assert [p.name for p in (tmp_path / "v").iterdir()] == ["Hopper-v5.webm"]
     assert len(iio.mimread(tmp_path / "v" / "Hopper-v5.webm", format="FFMPEG", memtest=False)) == 13  # reset + 12
-    agents_script.videos(shown, tmp_path / "agents", tmp_path / "v", ["Hopper-v5"])
+    make_trained.videos(shown, tmp_path / "agents", tmp_path / "v", ["Hopper-v5"])
     assert sorted(p.name for p in (tmp_path / "v").iterdir()) == ["Hopper-v5.gif", "Hopper-v5.webm"]

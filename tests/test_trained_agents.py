@@ -24,7 +24,7 @@ SEEDS = 10  # per task and label in the study (docs/study/plan.md)
 EPISODES = 5  # the first 5 of the recorded evaluation's 10 episodes, replayed from the same initial states
 FOLDERS = sorted(d for d in AGENTS.glob("*/*") if (d / "agent.json").exists())
 STUDY = Path(__file__).resolve().parent.parent / "docs" / "study" / "runs"
-PAGE = Path(__file__).resolve().parent.parent / "docs" / "trained.md"  # experiments/agents.py writes it last
+PAGE = Path(__file__).resolve().parent.parent / "docs" / "trained.md"  # experiments/make_trained.py writes it last
 
 
 def finished_sets() -> dict[str, list[Path]]:
@@ -41,7 +41,8 @@ def finished_sets() -> dict[str, list[Path]]:
 
 
 def lower_median_seed(runs: list[Path]) -> int:
-    """experiments/agents.py's rule: the lower median by the final evaluation's mean return, ties to the lower seed."""
+    """experiments/make_trained.py's rule: the lower median by the final evaluation's mean return, ties to the lower
+    seed."""
     ranked = []
     for run in runs:
         with open(run / "eval.csv", newline="") as f:

@@ -1,6 +1,6 @@
 """The project's trained agents: the median seed's final policy of each task and label of a study.
 
-    python experiments/agents.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out trained]
+    python experiments/make_trained.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out trained]
         [--page docs/trained.md] [--videos docs/img/agents [--gif TASK...]]
         [--retrain DIR [--workers 2] [--keep-unmatched]]
 
@@ -460,7 +460,7 @@ def main() -> None:
             retrain_missing(chosen, args.policies, args.retrain, args.out, args.workers, args.keep_unmatched)
         agents = [copy_agent(c, args.policies, args.retrain, args.out) for c in chosen]
     except ConfigError as e:
-        raise SystemExit(f"agents: {e}") from e
+        raise SystemExit(f"make_trained: {e}") from e
     for stale in {d for d in args.out.glob("*/*") if d.is_dir()} - {args.out / a["task"] / a["label"] for a in agents}:
         shutil.rmtree(stale)
     atomic_write_bytes(args.page, page(agents, args.out, args.page, args.videos).encode())
