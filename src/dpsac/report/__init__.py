@@ -9,8 +9,8 @@ can be made anywhere the run directories are. It writes:
                                 performance profiles, on normalised scores
   compare.md                    with --compare A:B: A against B on each task at each budget (report/compare.py)
   bias.md, bias.png/.pdf        with runs of --bias-episodes: the critics' estimate against the realised return
-                                through training and at each budget (report/bias.py); its budgets in table.md too;
-                                with --compare A:B, each field's A - B with its interval
+                                through training and at each budget (report/bias_panels.py); its budgets in
+                                table.md too; with --compare A:B, each field's A - B with its interval
   summary.json                  every number of the tables and curves, for other tools
 
 Unfinished, missing or unequal runs are never averaged silently: each is listed in the notes of table.md.
@@ -28,7 +28,7 @@ from typing import Any
 
 from dpsac.config import ConfigError
 from dpsac.report.aggregate import aggregate
-from dpsac.report.bias import (
+from dpsac.report.bias_panels import (
     BiasGroup,
     bias_compare,
     bias_groups,
