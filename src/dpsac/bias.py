@@ -30,8 +30,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dpsac.envs import max_episode_steps
-from dpsac.evaluate import FALLBACK_MAX_STEPS
+from dpsac.episodes import play
 
 # A truncated episode's step t counts when the tail its return misses weighs gamma^(T - t) <= this: its realised
 # return is then short of the true one by at most 1% of a value of the same scale.
@@ -132,27 +131,22 @@ class Episode:
 
 def run_episodes(probe: Callable[[np.ndarray], Probe], env: gym.Env, n: int, seed: int) -> list[Episode]:
     """``n`` episodes acting by ``probe``, on a task whose actions are rescaled to [-1, 1] (``make_env``)."""
-    limit = max_episode_steps(env) or FALLBACK_MAX_STEPS
-    episodes = []
-    obs, _ = env.reset(seed=seed)
-    for i in range(n):
-        if i > 0:
-            obs, _ = env.reset()
-        ep = Episode([], [], [], [], [], [])
-        while True:
-            p = probe(np.asarray(obs))
-            obs, rew, terminated, truncated, _ = env.step(p.act)
-            for name, v in (("rew", float(rew)), ("logp", p.logp), ("alpha", p.alpha), ("q", p.q)):
-                getattr(ep, name).append(v)
-            ep.member.append(p.member)
-            ep.member_logp.append(p.member_logp)
-            if terminated:
-                break
-            if truncated or len(ep.rew) >= limit:
-                ep.truncated = True
-                break
-        episodes.append(ep)
-    return episodes
+    return [
+        Episode(
+            rew=ep.rewards,
+            logp=[p.logp for p in ep.decisions],
+            alpha=[p.alpha for p in ep.decisions],
+            q=[p.q for p in ep.decisions],
+            member=[p.member for p in ep.decisions],
+            member_logp=[p.member_logp for p in ep.decisions],
+            truncated=ep.truncated,
+        )
+        for ep in play(probe, _action, env, n, seed)
+    ]
+
+
+def _action(p: Probe) -> np.ndarray:
+    return p.act
 
 
 def summarise(

@@ -8,10 +8,8 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from dpsac.envs import max_episode_steps
+from dpsac.episodes import play
 
-# Without a time limit on the task, an evaluation episode stops here.
-FALLBACK_MAX_STEPS = 1_000
 # eval.csv, one row per evaluation: dpsac's runs and Stable-Baselines3's (dpsac.peers.sb3) write the same rows
 EVAL_COLUMNS = ["step", "return_mean", "return_std", "returns", "lengths", "wall_time"]
 
@@ -41,19 +39,10 @@ def run_episodes(
     act: Callable[[np.ndarray], np.ndarray], env: gym.Env, episodes: int, seed: int
 ) -> tuple[list[float], list[int]]:
     """Returns each episode's undiscounted return and length."""
-    limit = max_episode_steps(env) or FALLBACK_MAX_STEPS
-    returns, lengths = [], []
-    obs, _ = env.reset(seed=seed)
-    for ep in range(episodes):
-        if ep > 0:
-            obs, _ = env.reset()
-        total, n = 0.0, 0
-        while True:
-            obs, rew, terminated, truncated, _ = env.step(act(obs))
-            total += float(rew)
-            n += 1
-            if terminated or truncated or n >= limit:
-                break
-        returns.append(total)
-        lengths.append(n)
-    return returns, lengths
+    played = play(act, _itself, env, episodes, seed)
+    return [ep.ret for ep in played], [ep.length for ep in played]
+
+
+def _itself(act: np.ndarray) -> np.ndarray:
+    """The decision is the action: evaluation acts as its policy says."""
+    return act
