@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from dpsac.config import ConfigError
-from dpsac.sweep import SWEEP_DIR
+from dpsac.sweep.grid import SWEEP_DIR
 
 # --- record files: UTF-8 text as JSON, JSON lines or CSV; every way one can fail is one line naming it
 
