@@ -3,7 +3,7 @@
 # command (every run of it is done and committed: on a new machine it puts the records back and trains nothing):
 #   bash experiments/study.sh
 # It is `dpsac study run` on the study's plan file; the root ~/study holds the clone of the planned commit, its
-# environment, the runs and the cache; the final policies stay beside the runs there (experiments/agents.py
+# environment, the runs and the cache; the final policies stay beside the runs there (experiments/make_trained.py
 # --retrain trains a lost one again).
 set -euo pipefail
 cd "$(dirname "$0")/.."
