@@ -4,7 +4,7 @@
         [--at-steps docs/study/at-steps/summary.json] [--out docs/study/earlier.md]
 
 The earlier findings are those of docs/overestimation (seeds 10-14, 5 runs per label, Hopper-v5 and Walker2d-v5).
-Each is judged by one figure of the study: a task's verdict from experiments/study_report.py (STUDY, its "study"
+Each is judged by one figure of the study: a task's verdict from `dpsac study report` (STUDY, its "study"
 block), or a bias figure of each seed's value at the step from `dpsac report docs/study/runs --out
 docs/study/at-steps --budgets 50000 100000 --compare dpsac:sac` (AT_STEPS). OUT gets the table, and OUT with the
 suffix .json the same judgements for a program.
@@ -34,7 +34,9 @@ class Figures:
 
     def __init__(self, study: dict[str, Any], at_steps: dict[str, Any]) -> None:
         if "study" not in study:
-            raise ConfigError('study summary is invalid: it has no "study" block (run experiments/study_report.py)')
+            raise ConfigError(
+                'study summary is invalid: it has no "study" block (make it with dpsac study report --out docs/study)'
+            )
         missing = [k for k in ("groups", "bias_comparisons") if k not in at_steps]
         if missing:
             raise ConfigError(f"at_steps summary is invalid: it has no {missing} (make it with dpsac report)")
@@ -198,7 +200,7 @@ def read(path: Path, what: str) -> dict[str, Any]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--study", type=Path, default=STUDY, help=f"experiments/study_report.py's summary ({STUDY})")
+    p.add_argument("--study", type=Path, default=STUDY, help=f"dpsac study report's summary ({STUDY})")
     p.add_argument("--at-steps", type=Path, default=AT_STEPS, help=f"the report at 50k and 100k ({AT_STEPS})")
     p.add_argument("--out", type=Path, default=OUT, help=f"the page (default: {OUT})")
     ns = p.parse_args()

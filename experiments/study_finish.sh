@@ -5,7 +5,8 @@
 #    runs, into trained/ with docs/trained.md and each task's video of its DP-SAC agent; a policy lost with the
 #    machine that trained it is trained again under STUDY_ROOT/retrain (on another kind of CPU its digits part
 #    from the record's: it is then kept as the seed trained again, with its own score, and the page says so);
-# 2. the study's page, docs/study/README.md, with those videos, and the verdicts' block of README.md;
+# 2. the study's page, docs/study/README.md (dpsac study report: its hand-written part, with the paper's table and
+#    the videos, kept), and the verdicts' block of README.md;
 # 3. each seed's value at 50k and 100k (docs/study/at-steps), and by the plan's last addendum the earlier findings
 #    held against the study (docs/study/earlier.md).
 # Stopped part-way (a session's end), `git add trained && git commit` keeps the agents made so far, retrained ones
@@ -28,6 +29,6 @@ diverged=$( (grep -l '"state": "diverged"' docs/study/diverged/*/*/seed_*/status
 export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
 "$PY" experiments/make_trained.py docs/study/runs docs/parity/runs:td3 --policies "$ROOT/runs" --retrain "$ROOT/retrain" \
   --keep-unmatched --out trained --page docs/trained.md --videos docs/img/agents --gif HalfCheetah-v5
-"$PY" experiments/study_report.py docs/study/runs --out docs/study --readme README.md
+.venv/bin/dpsac study report docs/study/plan.toml --out docs/study --readme README.md
 .venv/bin/dpsac report docs/study/runs --out docs/study/at-steps --budgets 50000 100000 --compare dpsac:sac
 "$PY" experiments/earlier_findings.py

@@ -17,7 +17,7 @@ import pytest
 
 from dpsac.cli import main
 from dpsac.report import ReportOptions, make_report
-from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutation_p, leader, signed_interval
+from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutation_p
 from dpsac.report.load import load_runs
 from dpsac.report.stats import make_groups
 
@@ -648,101 +648,6 @@ def test_runs_made_under_other_versions_locks_or_cpus_are_warned_of(
     assert "**Warning**: the runs ran on different CPUs" in (out / "table.md").read_text()
 
 
-def test_the_study_page_gives_each_tasks_verdict_by_the_plans_rule(tmp_path: Path) -> None:
-    """experiments/study_report.py on runs written by hand: each seed scored by its mean over (75k, 100k], the
-    verdict from the difference's interval, the tasks without runs said, the page's hand-written part kept."""
-    root, out = tmp_path / "runs", tmp_path / "study"
-    steps = [75_000, 80_000, 85_000, 90_000, 95_000, 100_000]
-    scores: dict[str, tuple[list[float], list[float]]] = {
-        "Hopper-v5": ([100.0, 110.0, 120.0], [500.0, 510.0, 520.0]),
-        "Walker2d-v5": ([100.0, 200.0, 300.0], [150.0, 250.0, 120.0]),
-    }
-    for env, (sac, dpsac) in scores.items():
-        for label, values in (("sac", sac), ("dpsac", dpsac)):
-            for seed, v in enumerate(values):
-                evals = [(steps[0], -1000.0)] + [(s, float(v)) for s in steps[1:]]  # 75k is outside the window
-                write_run(root, env, label, seed, evals, total=100_000)
-    # the sweep's events: Hopper-v5 seed 1 of SAC stopped by SIGTERM at 42,000 and resumed; Walker2d-v5 seed 0 of
-    # DP-SAC started again from 0 (its checkpoint lost with a machine)
-    events: list[tuple[str, str, str, dict[str, object]]] = [
-        ("00", "start", "Hopper-v5/sac/seed_1", {"mode": "fresh"}),
-        ("01", "interrupted", "Hopper-v5/sac/seed_1", {"step": 42000, "signal": "SIGTERM"}),
-        ("02", "start", "Hopper-v5/sac/seed_1", {"mode": "resume", "reached": 42000}),
-        ("03", "start", "Walker2d-v5/dpsac/seed_0", {"mode": "fresh"}),
-        ("04", "start", "Walker2d-v5/dpsac/seed_0", {"mode": "fresh"}),
-    ]
-    (root / "_sweep").mkdir()
-    (root / "_sweep" / "events.jsonl").write_text(
-        "".join(
-            json.dumps({"time": f"2026-12-21T10:{t}:00+0000", "event": e, "run": run, **x}) + "\n"
-            for t, e, run, x in events
-        )
-    )
-    # the reproducibility check's earlier records: Hopper-v5 seed 0 the same digits, seed 1 not, seed 7 not run
-    earlier = tmp_path / "earlier"
-    for seed, bump in ((0, 0.0), (1, 0.5), (7, 0.0)):
-        v = scores["Hopper-v5"][0][seed] if seed < 3 else 0.0
-        evals = [(steps[0], -1000.0)] + [(s, v + bump) for s in steps[1:]]
-        write_run(earlier, "Hopper-v5", "sac-tanh-eps", seed, evals)
-    out.mkdir()
-    marker = "<!-- Everything below this line is written by hand; experiments/study_report.py keeps it. -->"
-    (out / "README.md").write_text(f"old\n{marker}\n\n## Earlier findings\n\nBy hand.\n")
-    start, end = (
-        "<!-- the study's verdicts: experiments/study_report.py --readme writes from here -->",
-        "<!-- to here -->",
-    )
-    landing = tmp_path / "landing.md"
-    landing.write_text(f"# dpsac\n\n{start}\nan older table\n{end}\n\nThe rest.\n")
-    videos = tmp_path / "img" / "agents"
-    videos.mkdir(parents=True)
-    (videos / "Hopper-v5.webm").write_bytes(b"webm")
-    script = Path(__file__).parents[1] / "experiments" / "study_report.py"
-    argv = [sys.executable, str(script), str(root), "--out", str(out), "--reps", "30", "--videos", str(videos)]
-    argv += ["--earlier", str(earlier)]
-    done = subprocess.run(
-        [*argv, "--readme", str(landing)], capture_output=True, text=True, cwd=Path(__file__).parents[1]
-    )
-    assert done.returncode == 0, done.stderr
-    table = landing.read_text().split(start)[1].split(end)[0]
-    said = "\nSo far (12 of 80 runs done, no verdict final): DP-SAC returns more than SAC on Hopper-v5; no difference"
-    assert table.startswith(said) and "older" not in table
-    assert "| Hopper-v5 | 110 ± 10 (3) | 510 ± 10 (3) | +400 [" in table and "| Ant-v5 | not run yet | | | |" in table
-    assert landing.read_text().startswith("# dpsac\n\n") and landing.read_text().endswith(f"{end}\n\nThe rest.\n")
-    assert '<video src="../img/agents/Hopper-v5.webm" title="Hopper-v5"' in (out / "README.md").read_text()
-    page = (out / "README.md").read_text()
-    first = page.split("\n\n")[1]
-    assert first.startswith("**The study is still running")
-    assert "So far: DP-SAC returns more than SAC on Hopper-v5 (+400 [" in first
-    assert "; no difference is shown on Walker2d-v5 (" in first
-    assert "; Ant-v5 and HalfCheetah-v5 not run yet. Each figure is DP-SAC's mean return minus SAC's" in first
-    assert "| Hopper-v5 | 110 ± 10 (3) | 510 ± 10 (3) | +400 [" in page and "| Ant-v5 | not run yet |" in page
-    assert "12 of 80 runs done" in page and page.endswith("## Earlier findings\n\nBy hand.\n")
-    assert "reported as the plan says and deciding nothing: Hopper-v5 0." in page
-    assert "resumed from a checkpoint" in page and ": Hopper-v5/sac/seed_1 (from step 42,000)." in page
-    assert "started again from step 0" in page and "of its last start alone): Walker2d-v5/dpsac/seed_0." in page
-    assert "but the clocks: 1 of the 2 compared; the others part here" in page
-    assert "part here: Hopper-v5 seed 1: its eval.csv differs at step 80000 (return_mean, returns)." in page
-    assert "Not run yet: Hopper-v5 seed 7." in page
-    assert page.count(marker) == 1 and "old" not in page.split(marker)[0]
-    (c,) = [c for c in json.loads((out / "summary.json").read_text())["comparisons"] if c["env"] == "Hopper-v5"]
-    assert c["window"] == 25_000 and c["a_stat"]["mean"] == pytest.approx(510.0)
-    verdicts = json.loads((out / "summary.json").read_text())["study"]
-    assert verdicts["complete"] is False and sorted(verdicts["tasks"]) == ["Hopper-v5", "Walker2d-v5"]
-    assert verdicts["tasks"]["Hopper-v5"] == {"verdict": "DP-SAC ahead", "comparison": c}
-    (s,) = [
-        c
-        for c in json.loads((out / "at-budget" / "summary.json").read_text())["comparisons"]
-        if c["env"] == "Hopper-v5"
-    ]
-    assert s["window"] == 0 and s["b_stat"]["mean"] == pytest.approx(110.0)
-    # a landing page without the markers: one line naming it, before anything is computed or written
-    landing.write_text("# dpsac\n")
-    argv[argv.index("--out") + 1] = str(tmp_path / "elsewhere")
-    refused = subprocess.run([*argv, "--readme", str(landing)], capture_output=True, text=True)
-    assert refused.returncode != 0 and refused.stderr.startswith(f"study_report: readme={str(landing)!r} is invalid")
-    assert landing.read_text() == "# dpsac\n" and not (tmp_path / "elsewhere").exists()
-
-
 def test_pages_name_paths_relative_to_the_working_directory_or_the_home_never_a_home_in_full(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -757,76 +662,6 @@ def test_pages_name_paths_relative_to_the_working_directory_or_the_home_never_a_
     assert shown_path("/srv/runs") == "/srv/runs" and shown_path("runs") == "runs"
     assert shown_path("--seeds") == "--seeds"  # a sweep's other arguments pass through
     assert shown_path(str(home)) == str(home)  # the home itself: "~/" alone would read as a typo
-
-
-def test_the_study_page_words_each_verdict_as_its_plan_does() -> None:
-    script = Path(__file__).parents[1] / "experiments" / "study_report.py"
-    spec = importlib.util.spec_from_file_location("study_report", script)
-    assert spec is not None and spec.loader is not None
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
-    pair = {"a": "dpsac", "b": "sac"}
-    assert leader({**pair, "verdict": "DP-SAC behind"}) == "SAC ahead"
-    assert leader({**pair, "verdict": "DP-SAC ahead"}) == "DP-SAC ahead"
-    assert leader({**pair, "verdict": "no difference shown"}) == "no difference shown"
-    assert leader({"a": "td3", "b": "sb3-td3", "verdict": "TD3 behind"}) == "SB3 TD3 ahead"
-    assert signed_interval({"point": -50.0, "low": -90.0, "high": 10.0}) == "-50 [-90, +10]"
-    assert signed_interval({"point": 0.04, "low": -1.0, "high": 2.0}, 1) == "+0.0 [-1.0, +2.0]"
-    c = {**pair, "verdict": "DP-SAC behind", "mean_difference": {"point": -50.0, "low": -90.0, "high": -10.0}}
-    poi = {"probability_of_improvement": [{"x": "dpsac", "y": "sac", "p": 0.3, "ci95": [0.2, 0.45]}]}
-    first = study.answer({"Ant-v5": c}, poi, True)
-    assert first.startswith(
-        "After 100,000 steps, with 10 seeds of each on every task: SAC returns more than DP-SAC on "
-    )
-    assert (
-        "on Ant-v5 (-50 [-90, -10]); HalfCheetah-v5, Hopper-v5 and Walker2d-v5 not run yet." in first
-        and "is 0.30 [0.20, 0.45] (SAC ahead)." in first
-    )
-    assert study.listed(["A", "B", "C"]) == "A, B and C" and study.listed(["A"]) == "A"
-
-
-def test_the_study_scores_a_diverged_run_by_its_plans_rule(tmp_path: Path) -> None:
-    """A diverged run's score is its mean over the window's evaluations it reached; one that reached none gives its
-    task a second verdict, with it scored as the task's lowest; the rest is compared as `dpsac report` compares."""
-    script = Path(__file__).parents[1] / "experiments" / "study_report.py"
-    spec = importlib.util.spec_from_file_location("study_report", script)
-    assert spec is not None and spec.loader is not None
-    study = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(study)
-    runs, diverged = tmp_path / "runs", tmp_path / "diverged"
-    steps = [75_000, 80_000, 85_000, 90_000, 95_000, 100_000]
-    for label, values in (("sac", [100.0, 110.0, 120.0]), ("dpsac", [500.0, 510.0, 540.0])):
-        for seed, v in enumerate(values):
-            write_run(
-                runs, "Hopper-v5", label, seed, [(steps[0], -1000.0)] + [(s, v) for s in steps[1:]], total=100_000
-            )
-    assert study.diverged_comparisons(runs, diverged, 50) == ({}, {}, [])  # no diverged runs' folder
-    # with no diverged run, the comparison is the report's own, number for number
-    options = ReportOptions(
-        reps=50, budgets=(100_000,), compare=(("dpsac", "sac"),), compare_window=25_000, figures=False
-    )
-    (reported,) = make_report(runs, tmp_path / "report", options)["comparisons"]
-    scored = {"sac": [(0, 100.0), (1, 110.0), (2, 120.0)], "dpsac": [(0, 500.0), (1, 510.0), (2, 540.0)]}
-    assert study.compared("Hopper-v5", scored, 50) == reported
-    # SAC seed 3 diverged at 87,000 (its 80k and 85k evaluations in the window); DP-SAC seed 3 at 52,000 (none)
-    write_run(diverged, "Hopper-v5", "sac", 3, [(75_000, 0.0), (80_000, 50.0), (85_000, 70.0)], "diverged", 87_000)
-    write_run(diverged, "Hopper-v5", "dpsac", 3, [(50_000, 5.0)], "diverged", 52_000)
-    div = study.diverged_comparisons(runs, diverged, 50)
-    assert div.notes == [
-        "Hopper-v5: seed 3 of DP-SAC diverged at step 52,000 (no score)",
-        "Hopper-v5: seed 3 of SAC diverged at step 87,000 (scored over the 2 evaluation(s) it reached of (75k, 100k])",
-    ]
-    counted = div.comparisons["Hopper-v5"]
-    assert counted["b_stat"]["n"] == 4 and counted["b_stat"]["mean"] == pytest.approx((330.0 + 60.0) / 4)
-    assert counted["a_stat"]["n"] == 3 and counted["a_stat"]["mean"] == pytest.approx(1550.0 / 3)
-    low = div.lowest["Hopper-v5"]  # DP-SAC seed 3 scored as the task's lowest score, SAC seed 3's 60
-    assert low["a_stat"]["n"] == 4 and low["a_stat"]["mean"] == pytest.approx((1550.0 + 60.0) / 4)
-    assert low["b_stat"] == counted["b_stat"]
-    first = study.answer(div.comparisons, None, True, div.lowest)
-    assert "DP-SAC returns more than SAC on Hopper-v5 (+" in first
-    assert "; with its diverged run scored as the task's lowest: " in first
-    rows = [line for line in study.table(div.comparisons, {}, div.lowest) if line.startswith("| Hopper-v5")]
-    assert len(rows) == 2 and rows[1].startswith("| Hopper-v5, its diverged run scored as the task's lowest | ")
 
 
 def test_the_earlier_findings_are_judged_by_the_plans_rules(tmp_path: Path) -> None:

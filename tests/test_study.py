@@ -158,7 +158,16 @@ def test_report_gives_the_100k_studys_verdicts_to_the_digit_from_its_records(
         assert got["tasks"][env]["verdict"] == task["verdict"], env
         assert got["tasks"][env]["comparison"]["mean_difference"] == task["comparison"]["mean_difference"], env
     page = (out / "README.md").read_text()
-    assert "Ant-v5: DP-SAC ahead (+59 [+3, +115])" in page and "Interim" not in page
+    # the study's answer as its first page (experiments' script, before the command) gave it, to the digit shown
+    for verdict in (
+        "Ant-v5: DP-SAC ahead (+59 [+3, +115])",
+        "HalfCheetah-v5: no difference shown (-5 [-305, +279])",
+        "Hopper-v5: no difference shown (+252 [-226, +778])",
+        "Walker2d-v5: SAC ahead (-214 [-395, -29])",
+        "P(DP-SAC > SAC) = 0.53 [0.41, 0.65], no difference shown",
+    ):
+        assert verdict in page, verdict
+    assert "Interim" not in page
     assert "Walker2d-v5: DP-SAC behind" not in page and "Walker2d-v5: SAC ahead (-214 [-395, -29])" in page
 
 

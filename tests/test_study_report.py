@@ -91,7 +91,7 @@ def test_the_verdict_rule_on_hand_made_records(
     assert maximum["tasks"]["Hopper-v5"]["comparison"]["a_stat"]["mean"] == pytest.approx(sum(dpsac) / 5 + 100)
     assert at_50k["tasks"]["Hopper-v5"]["comparison"]["a_stat"]["mean"] == pytest.approx(sum(dpsac) / 5 + 50)
     page = (plan.parent / "report/README.md").read_text()
-    assert "Reported beside it, deciding nothing." in page and "| Hopper-v5 | dpsac |" in page  # the story
+    assert "Reported beside it, deciding nothing." in page and "| Hopper-v5 | DP-SAC |" in page  # the story
 
 
 def test_each_score_kind_of_one_run() -> None:
@@ -157,6 +157,20 @@ def test_the_readme_block_is_written_between_the_plans_markers(
     )
     assert "| Hopper-v5 | 210 ± 16 (5) | 1210 ± 16 (5) | +1000 [" in text and "[the study](report/README.md)." in text
     assert text.endswith("<!-- to here -->\n\nafter\n")
+
+
+def test_the_hand_written_part_of_a_results_page_is_kept(tmp_path: Path) -> None:
+    from dpsac.study.report import HAND
+
+    plan = _repo(tmp_path, PLAN)
+    _records(plan, {"sac": [100, 110, 120, 130, 140], "dpsac": [1100, 1110, 1120, 1130, 1140]})
+    page = plan.parent / "report" / "README.md"
+    page.parent.mkdir()
+    page.write_text(f"an old answer\n\n{HAND}\n\n## What it means\n\nwords\n")
+    assert main(["study", "report", str(plan), "--no-figures"]) == 0
+    text = page.read_text()
+    assert "an old answer" not in text and "Hopper-v5: DP-SAC ahead" in text
+    assert text.endswith(f"\n{HAND}\n\n## What it means\n\nwords\n")
 
 
 def test_the_1m_studys_plan_names_its_scores() -> None:

@@ -4,6 +4,7 @@ reproduce``."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 from pathlib import Path
@@ -238,7 +239,10 @@ def cmd_study(ns: argparse.Namespace) -> int:
         from dpsac.study.report import study_report
 
         out = ns.out or ns.plan.parent / "report"  # beside the plan, never over a page written by hand
-        summary = study_report(plan, study.repository(plan) / plan.records, out, ns.interim, ns.figures, ns.readme)
+        records = study.repository(plan).resolve() / plan.records
+        with contextlib.suppress(ValueError):  # the pages name the records as the user reaches them from here
+            records = records.relative_to(Path.cwd().resolve())
+        summary = study_report(plan, records, out, ns.interim, ns.figures, ns.readme)
         for env, task in sorted(summary["study"]["tasks"].items()):
             print(f"{env}: {task['verdict']}")
         print(f"{out / 'README.md'}" + (" (interim)" if summary["study"]["interim"] else ""))

@@ -20,6 +20,8 @@ from dpsac.report.stats import display
 from dpsac.study.plan import Score, StudyPlan
 from dpsac.study.scores import score_of, verdicts
 
+# in an existing results page, this line and all after it are the user's, kept as they are
+HAND = "<!-- Everything below this line is written by hand; dpsac study report keeps it. -->"
 FIGURES = (  # the report's figures, where it drew them
     ("curves.png", "The curves: each label's mean evaluation return over its seeds, shaded its 95% bootstrap band"),
     ("aggregate.png", "Across the tasks: the probability of improvement and the aggregate IQM of normalised scores"),
@@ -82,7 +84,7 @@ def _interval(c: dict[str, Any]) -> str:
 
 
 def _score_table(plan: StudyPlan, scored: dict[str, dict[str, Any]], score: Score) -> list[str]:
-    v, b = plan.variant, plan.baseline
+    v, b = display(plan.variant), display(plan.baseline)
     lines = [
         f"| task | {b}, mean ± S.D. (n) | {v}, mean ± S.D. (n) | {v} − {b} [95% CI] | IQM ratio [95% CI] | p "
         "| verdict |",
@@ -121,7 +123,7 @@ def _story(plan: StudyPlan, all_runs: list[RunData]) -> list[str]:
                 ]
                 sd = f" ± {_sd(xs):.0f}" if len(xs) > 1 else ""
                 cells.append(f"{sum(xs) / len(xs):.0f}{sd} ({len(xs)})" if xs else "-")
-            lines.append(f"| {env} | {label} | " + " | ".join(cells) + " |")
+            lines.append(f"| {env} | {display(label)} | " + " | ".join(cells) + " |")
     return [
         "The curve's story, deciding nothing: each label's evaluation return at these steps, mean ± S.D. (seeds):",
         "",
@@ -261,8 +263,8 @@ def study_report(
         f"# {plan.question}",
         "",
         *(banner if missing else []),
-        f"By the plan's rule ([plan.md](plan.md)), on {plan.primary.describe(plan.budget)}, {plan.variant} − "
-        f"{plan.baseline} with its 95% stratified bootstrap interval: {answer or 'no task has both labels yet'}.",
+        f"By the plan's rule ([plan.md](plan.md)), on {plan.primary.describe(plan.budget)}, {display(plan.variant)} − "
+        f"{display(plan.baseline)} with its 95% stratified bootstrap interval: {answer or 'no task scored yet'}.",
         "",
         *_score_table(plan, primary, plan.primary),
         *(
@@ -270,13 +272,10 @@ def study_report(
             for s, scored in secondary
             for line in ["Reported beside it, deciding nothing.", "", *_score_table(plan, scored, s)]
         ),
+        *([f"Across the tasks: {over['text']}, {over['verdict']} (the plan's rule against 0.5).", ""] if over else []),
         *_story(plan, all_runs),
-        *(
-            ["![The curves: each label's mean evaluation return, its 95% bootstrap band](curves.png)", ""]
-            if "curves.png" in summary["files"]
-            else []
-        ),
-        *(["The bias diagnostic through the runs: [bias.md](bias.md).", ""] if bias else []),
+        *(f"![{alt}]({name})\n" for name, alt in FIGURES if name in summary["files"]),
+        *(["The bias diagnostic through the runs, in numbers: [bias.md](bias.md).", ""] if bias else []),
         *_diverged_lines(primary),
         *_history(plan, records, all_runs),
         "The comparison in full: [compare.md](compare.md); every number: `summary.json`.",
@@ -284,7 +283,10 @@ def study_report(
         "From the records alone, again:",
         "",
         "```bash",
-        f"dpsac study report {plan.path}" + (" --interim" if missing else ""),
+        f"dpsac study report {plan.path}"
+        + ("" if out == plan.path.parent / "report" else f" --out {out}")
+        + (f" --readme {readme}" if readme is not None else "")
+        + (" --interim" if missing else ""),
         "```",
         "",
     ]
@@ -298,8 +300,10 @@ def study_report(
         "across": over,
         "secondary": [{"score": s.describe(plan.budget), "tasks": scored} for s, scored in secondary],
     }
+    old = (out / "README.md").read_text() if (out / "README.md").is_file() else ""
+    hand = old[old.index(HAND) :] if HAND in old else ""
     runs.atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
-    runs.atomic_write_bytes(out / "README.md", "\n".join(lines).encode())
+    runs.atomic_write_bytes(out / "README.md", ("\n".join(lines) + ("\n" + hand if hand else "")).encode())
     if missing:  # the report's own pages say it too, so that none of them is read as the answer
         for name in summary["files"]:
             if name.endswith(".md"):
