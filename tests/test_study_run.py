@@ -157,7 +157,8 @@ def test_a_study_runs_end_to_end_from_a_clone_and_commits_its_records(
     _commit_plan(repo, plan)
     for key, value in GIT_ID.items():  # the records' commits
         monkeypatch.setenv(key, value)
-    argv = ["study", "run", str(plan), "--python", sys.executable]
+    monkeypatch.chdir(repo)  # the plan named as a user names it, from the repository
+    argv = ["study", "run", "study/plan.toml", "--python", sys.executable]
     assert main(argv) == 0
     out = capsys.readouterr().out
     names = [

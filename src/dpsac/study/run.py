@@ -182,10 +182,11 @@ class Study:
     say: Callable[[str], None]
 
     def __post_init__(self) -> None:
+        self.repo = self.repo.resolve()  # the plan's paths are as the user gave them, from wherever they are
         self.runs = self.root / "runs"
         self.records = self.repo / self.plan.records
         self.diverged = self.records.parent / "diverged"
-        self.log = log_of(self.plan)
+        self.log = log_of(self.plan).resolve()
         self._lock = threading.Lock()
 
     def names(self) -> list[str]:
@@ -247,8 +248,8 @@ class Study:
             while not stop.wait(every):
                 try:
                     self.keep()
-                except (OSError, ConfigError) as e:  # a record being written: the next pass takes it
-                    self.say(f"records not kept this pass: {e}")
+                except Exception as e:  # a record being written: the next pass, or the last keep, takes it
+                    self.say(f"records not kept this pass ({type(e).__name__}: {e})")
 
         keeper = threading.Thread(target=loop, daemon=True)
         keeper.start()
