@@ -207,3 +207,26 @@ def test_the_how_tos_plan_is_valid_and_goes_to_the_sweep_as_two_variants() -> No
         "sac=algo=sac",
         "maxlogp=algo=dpsac,select=max-logp",
     ]
+
+
+def test_the_backend_options_go_to_the_sweep_and_slurm_waits_for_its_jobs() -> None:
+    from dpsac.cli import build_parser
+    from dpsac.commands import _backend_args
+
+    def args(*argv: str) -> list[str]:
+        return _backend_args(build_parser().parse_args(["study", "run", "plan.toml", *argv]))
+
+    assert args() == []
+    assert args("--backend", "ray", "--address", "auto") == ["--backend", "ray", "--address", "auto"]
+    assert args(
+        "--backend", "slurm", "--slurm-partition", "gpu", "--slurm-time", "1-00", "--slurm-option", "qos=high"
+    ) == [
+        "--backend",
+        "slurm",
+        "--slurm-partition",
+        "gpu",
+        "--slurm-time",
+        "1-00",
+        "--slurm-option=qos=high",
+        "--wait",
+    ]
