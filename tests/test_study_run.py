@@ -230,3 +230,25 @@ def test_the_backend_options_go_to_the_sweep_and_slurm_waits_for_its_jobs() -> N
         "--slurm-option=qos=high",
         "--wait",
     ]
+
+
+def test_unfinished_runs_of_another_cpu_kind_are_set_aside_and_logged(repo: Path, tmp_path: Path) -> None:
+    from dpsac.study.run import Study
+
+    plan = _plan(repo, tmp_path / "root")
+    _commit_plan(repo, plan)
+    root = tmp_path / "root"
+    for name, state in (("Pendulum-v1/sac/seed_0", "running"), ("Pendulum-v1/maxlogp/seed_0", "done")):
+        (root / "runs" / name).mkdir(parents=True)
+        (root / "runs" / name / "status.json").write_text(json.dumps({"state": state, "step": 100}))
+    (root / "cpu_isa").write_text("avx avx2 fma\n")
+    said: list[str] = []
+    study = Study(load_plan(plan), repo, root, said.append)
+    study.set_aside("avx avx2 fma avx512f")
+    assert not (root / "runs/Pendulum-v1/sac/seed_0").exists() and (root / "runs/Pendulum-v1/maxlogp/seed_0").exists()
+    assert [p.relative_to(root).parts[0] for p in root.glob("set-aside/*/Pendulum-v1/sac/seed_0")] == ["set-aside"]
+    assert (root / "cpu_isa").read_text() == "avx avx2 fma avx512f\n"
+    assert "Pendulum-v1/sac/seed_0 trained on another CPU kind (avx avx2 fma)" in said[0]
+    assert "Pendulum-v1/sac/seed_0 trained on another CPU kind" in (repo / "study/log.md").read_text()
+    study.set_aside("avx avx2 fma avx512f")  # the same kind again: nothing moves
+    assert (root / "runs/Pendulum-v1/maxlogp/seed_0").exists() and len(said) == 1

@@ -25,7 +25,7 @@ from typing import Any
 
 from dpsac import runs
 from dpsac.config import Config, ConfigError
-from dpsac.runs.provenance import cpu_fields, cpu_isa
+from dpsac.runs.provenance import cpu_fields
 from dpsac.study.plan import StudyPlan
 from dpsac.study.records import diverged_runs, keep_diverged, keep_runs, put_back, state, status_of
 from dpsac.sweep.records import run_lock
@@ -305,7 +305,7 @@ def run(
         say("[dpsac study] " + " ".join(cmd[1:]))
         return subprocess.run([*cmd, "--dry-run"], env=env).returncode
     local = not backend or backend[:2] == ["--backend", "local"]
-    isa = " ".join(cpu_isa(cpu_fields()))
+    isa = _cpu_kind(exe, env)
     if local:
         study.set_aside(isa)
     study.runs.mkdir(parents=True, exist_ok=True)
@@ -330,6 +330,16 @@ def run(
         )
     study.keep()
     return 0 if rc == 0 else (128 - rc if rc < 0 else rc)
+
+
+def _cpu_kind(exe: str, env: dict[str, str]) -> str:
+    """The instruction sets a run's digits follow, as the clone's own code names them (the words a study root's
+    cpu_isa holds must not change with the version that reads them)."""
+    code = "from dpsac.runs import hardware; print(' '.join(hardware()['cpu_isa']))"  # as older commits have it too
+    got = subprocess.run([exe, "-c", code], env=env, capture_output=True, text=True, timeout=300)
+    if got.returncode != 0 or not got.stdout.strip():
+        raise ConfigError(f"the clone's environment cannot say its CPU kind: {got.stderr.strip()[-300:]}")
+    return got.stdout.strip().splitlines()[-1]
 
 
 def _sweep(cmd: list[str], env: dict[str, str], log: Path) -> int:
