@@ -30,17 +30,11 @@ from dpsac.config import Config, ConfigError
 from dpsac.envs import make_env
 from dpsac.evaluate import EVAL_COLUMNS, eval_row, eval_seed, run_episodes
 from dpsac.peers.sb3_model import checkpoint_arrays, policy_layers, restore, sb3_class, sb3_model
-from dpsac.train import health
-from dpsac.train.lanes import episode_seed
-from dpsac.train.signals import Interrupted, deferred_signals
+from dpsac.runs import DivergenceError, Interrupted, deferred_signals, episode_seed
+from dpsac.runs.progress import speed
+from dpsac.runs.window import Window, add_means_to_window, window_means
 
 log = logging.getLogger("dpsac")
-
-
-def progress_columns(cfg: Config) -> list[str]:
-    """progress.csv's columns for an SB3 run: dpsac's own, where SB3's logger holds the same quantity."""
-    metrics = sb3_class(cfg)[1].metrics
-    return ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length", *metrics]
 
 
 def train_metrics(model: Any, values: dict[str, Any], updates: range) -> dict[str, float]:
@@ -65,15 +59,6 @@ def train_metrics(model: Any, values: dict[str, Any], updates: range) -> dict[st
     return out
 
 
-def _add_to_window(window: health.Window, metrics: dict[str, float], n: int) -> None:
-    """One ``train()`` call's metrics (each a mean over its ``n`` gradient steps) added to a one-seed window.
-
-    health.add_to_window is traced JAX in float32; SB3's floats are summed on the host in float64, as logged."""
-    for k, v in metrics.items():
-        sums, counts = window.get(k, (np.zeros(1), np.zeros(1, np.int64)))
-        window[k] = (sums + n * v, counts + n)
-
-
 class SB3Run:
     """One SB3 run into its run directory, on dpsac's schedule around SB3's own loop (``model.learn``).
 
@@ -83,7 +68,7 @@ class SB3Run:
     it writes goes through the ``runs.Recorder``, as dpsac's own runs write.
     """
 
-    window: health.Window  # the updates' metrics since the last progress row
+    window: Window  # the updates' metrics since the last progress row
     updates: int  # the gradient steps they took
     returns: list[float]  # the training episodes that ended since, and their lengths
     lengths: list[int]
@@ -103,13 +88,14 @@ class SB3Run:
         self.signal: int | None = None  # a stop signal to honour before the next step (``deferred_signals``)
         self.halted_at: int | None = None  # the step a signal stopped the run at
         self.divergence: str | None = None  # why the run stopped on non-finite figures, for the DivergenceError
-        self.sparse = sb3_class(cfg)[1].sparse
         runs.truncate_logs(run_dir, self.start)
+        sb3 = sb3_class(cfg)[1]
         self.record = runs.Recorder(
             cfg,
             run_dir,
             EVAL_COLUMNS,
-            progress_columns(cfg),
+            dict.fromkeys(sb3.metrics, ()),  # what SB3's logger holds, in dpsac's names: progress.csv's columns
+            sparse=sb3.sparse,
             first_update=(cfg.exploration_steps or 0) + 1,  # SB3 updates after every step past its learning_starts
             population=None,  # SB3 trains one seed at a time, even with --seeds
             purge_step=self.start if resume else None,
@@ -158,7 +144,7 @@ class SB3Run:
             if self.halted_at is None and self.divergence is None:
                 self._log_progress(self.step)  # the last update's row: no step follows it
             if self.divergence is not None:
-                raise health.DivergenceError(self.divergence)
+                raise DivergenceError(self.divergence)
             if self.halted_at is not None:
                 assert self.signal is not None
                 raise Interrupted(self.signal, self.halted_at)
@@ -166,15 +152,17 @@ class SB3Run:
             self._checkpoint(step)
             self.record.policy(self.spaces, policy_layers(self.model), step)
             self.record.status("done", self.clock(step), self.last_eval)
-        except health.DivergenceError:
+        except DivergenceError:
             raise  # status.json already says "diverged", at the step it did
         except BaseException as e:
             interrupted = isinstance(e, KeyboardInterrupt | Interrupted)
             # SB3 often fails on the NaN parameters (a Normal of NaN) before the next progress row shows them
             if not interrupted:
                 self._take_update()
-                if self._diverged(self.step, health.window_means(self.window, 1)[0]):
-                    raise health.DivergenceError(f"{self.divergence}; SB3 then failed: {e}") from e
+                metrics = window_means(self.window, 1)[0]
+                if bad := self.record.non_finite(metrics):
+                    self.divergence = self.record.diverged(self.clock(self.step), bad, metrics, self.last_eval)
+                    raise DivergenceError(f"{self.divergence}; SB3 then failed: {e}") from e
             state = "interrupted" if interrupted else "failed"
             step = self.halted_at if self.halted_at is not None else self.step
             self.record.status(state, self.clock(step), self.last_eval, error=str(e))
@@ -223,7 +211,7 @@ class SB3Run:
         now = int(self.model._n_updates)
         if now > self.n_updates:
             metrics = train_metrics(self.model, self.model.logger.name_to_value, range(self.n_updates + 1, now + 1))
-            _add_to_window(self.window, metrics, now - self.n_updates)
+            add_means_to_window(self.window, metrics, now - self.n_updates)
             self.updates += now - self.n_updates
             self.n_updates = now
 
@@ -233,31 +221,19 @@ class SB3Run:
         self._take_update()
         if step == self.start or (step % self.cfg.log_every != 0 and step != self.cfg.total_steps):
             return
-        t = self.clock(step).train_time
-        dt = t - self.window_time
-        metrics = health.window_means(self.window, 1)[0]
-        row: dict[str, Any] = {
-            "step": step,
-            "wall_time": round(t, 3),
-            "sps": round((step - self.window_step) / dt, 2) if dt > 0 else "",
-            "updates": self.updates,
-            "episodes": self.model._episode_num,
-            "train_return": float(np.mean(self.returns)) if self.returns else "",
-            "train_length": float(np.mean(self.lengths)) if self.lengths else "",
-            **metrics,
-        }
-        if self._diverged(step, metrics):
-            return  # as dpsac's runs: the row is not written
-        self.record.progress(row)
-        self._open_window(step, t)
-
-    def _diverged(self, step: int, metrics: dict[str, float]) -> bool:
-        """Whether the window's ``metrics`` became non-finite; if so, divergence.json and status.json say so."""
-        bad = health.non_finite(metrics, self.sparse)
-        if bad:
-            self.divergence = self.record.divergence(step, bad, metrics)
-            self.record.status("diverged", self.clock(step), self.last_eval)
-        return bool(bad)
+        clock = self.clock(step)
+        self.divergence = self.record.progress(
+            clock,
+            speed(step - self.window_step, clock.train_time - self.window_time),
+            self.updates,
+            self.model._episode_num,
+            self.returns,
+            self.lengths,
+            window_means(self.window, 1)[0],
+            self.last_eval,
+        )
+        if self.divergence is None:  # as dpsac's runs: a diverged run writes no row, and stops
+            self._open_window(step, clock.train_time)
 
     def _evaluate(self, step: int) -> None:
         """dpsac's evaluation of SB3's deterministic policy: eval.csv's row, and status.json."""

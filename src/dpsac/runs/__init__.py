@@ -1,6 +1,9 @@
 """The run directory: configuration, metrics, evaluations and checkpoints, all written atomically.
 
-The training loop writes through one ``Recorder`` per run directory (``recorder.py``).
+Every trainer (dpsac's, ``dpsac.train``, and a peer's, ``dpsac.peers``) writes through one ``Recorder`` per run
+directory (``recorder.py``), and shares what lies beside it: the metric window (``window.py``), progress.csv's row
+(``progress.py``), the divergence check (``divergence.py``), the stop signals (``signals.py``) and the training
+episodes' seeds (``seeds.py``).
 
 <out>/<env>/<algo>/seed_<k>/
   config.json                 resolved configuration, versions, hardware, git commit, command line
@@ -29,6 +32,7 @@ from dpsac.runs.checkpoints import (
     truncate_logs,
     unflatten_named,
 )
+from dpsac.runs.divergence import DivergenceError
 from dpsac.runs.files import CSVLog, atomic_write_bytes, atomic_write_json, read_csv, read_json
 from dpsac.runs.provenance import CPU_ISA, LOCK_FILE, git_commit, hardware, lock, provenance, versions
 from dpsac.runs.recorder import Clock, Recorder
@@ -40,6 +44,8 @@ from dpsac.runs.run_dir import (
     prepare_run_dir,
     run_dir_for,
 )
+from dpsac.runs.seeds import episode_seed
+from dpsac.runs.signals import Interrupted, deferred_signals
 
 __all__ = [
     "CHECKPOINT",
@@ -51,6 +57,8 @@ __all__ = [
     "CSVLog",
     "CheckpointWriteError",
     "Clock",
+    "DivergenceError",
+    "Interrupted",
     "Recorder",
     "atomic_write_bytes",
     "atomic_write_json",
@@ -58,6 +66,8 @@ __all__ = [
     "checkpoint_steps",
     "clear_run_dir",
     "config_differences",
+    "deferred_signals",
+    "episode_seed",
     "find_checkpoint",
     "flatten_named",
     "git_commit",

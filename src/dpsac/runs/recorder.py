@@ -7,7 +7,7 @@ import dataclasses
 import json
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -15,7 +15,9 @@ import numpy as np
 
 from dpsac.config import Config
 from dpsac.runs.checkpoints import save_checkpoint
+from dpsac.runs.divergence import non_finite
 from dpsac.runs.files import CSVLog, WriteError, atomic_write_json, overwrite_in_place, write_error
+from dpsac.runs.progress import progress_columns, progress_row
 
 # Written as a run ends on an error, and never raising: the error that ended the run is the one to report.
 LAST_WORDS = frozenset({"failed", "interrupted"})
@@ -35,7 +37,9 @@ class Recorder:
 
     eval.csv and progress.csv (each row also sent to TensorBoard and W&B), status.json, the checkpoint,
     divergence.json and the final policy. The loop says what happened and when; the recorder says where it
-    goes. Opened once a resume has cut the logs back to the checkpoint's step (``truncate_logs``).
+    goes, and holds the divergence check: a progress row whose update metrics (but the ``sparse`` ones, NaN
+    where they do not apply) became non-finite stops the run. Opened once a resume has cut the logs back to the
+    checkpoint's step (``truncate_logs``).
 
     A write that fails (a full disk) raises ``WriteError``, one line naming the file and the free space, and
     leaves no temporary file or torn row: a resume once there is room goes on from the last checkpoint.
@@ -48,8 +52,9 @@ class Recorder:
         cfg: Config,
         run_dir: Path,
         eval_columns: Sequence[str],
-        progress_columns: Sequence[str],
+        metrics: Mapping[str, tuple[int, ...]],
         *,
+        sparse: Collection[str],
         first_update: int,
         population: list[int] | None,
         purge_step: int | None,
@@ -58,7 +63,7 @@ class Recorder:
     ) -> None:
         from dpsac.trackers import Trackers
 
-        self.cfg, self.run_dir = cfg, run_dir
+        self.cfg, self.run_dir, self.sparse = cfg, run_dir, frozenset(sparse)
         self.first_update, self.population = first_update, population  # the step whose count first updates
         try:
             if clock is not None:
@@ -66,7 +71,7 @@ class Recorder:
             with contextlib.ExitStack() as opened:  # a log that cannot be opened closes those opened before it
                 self.eval_log = opened.enter_context(contextlib.closing(CSVLog(run_dir / "eval.csv", eval_columns)))
                 self.progress_log = opened.enter_context(
-                    contextlib.closing(CSVLog(run_dir / "progress.csv", progress_columns))
+                    contextlib.closing(CSVLog(run_dir / "progress.csv", progress_columns(metrics)))
                 )
                 self.trackers = Trackers(cfg, run_dir, purge_step=purge_step)  # TensorBoard, and W&B
                 opened.pop_all()
@@ -104,12 +109,33 @@ class Recorder:
             with contextlib.suppress(OSError):
                 overwrite_in_place(path, (json.dumps(record, indent=2) + "\n").encode())
 
-    def progress(self, row: dict[str, Any]) -> None:
-        """One progress.csv row; its finite numbers also go to the trackers as train/<column>."""
+    def progress(
+        self,
+        clock: Clock,
+        sps: float | None,
+        updates: int,
+        episodes: int,
+        returns: Sequence[float],
+        lengths: Sequence[int],
+        metrics: dict[str, float],
+        last_eval: float | None,
+    ) -> str | None:
+        """progress.csv's row of the window that ends at ``clock``, its finite numbers also sent to the trackers as
+        train/<column>; where one of its ``metrics`` became non-finite the row is not written: the run diverged
+        (``diverged``), and the message it stops with is returned."""
+        bad = self.non_finite(metrics)
+        if bad:
+            return self.diverged(clock, bad, metrics, last_eval)
+        row = progress_row(clock.step, clock.train_time, sps, updates, episodes, returns, lengths, metrics)
         self.progress_log.append(row)
         for k, v in row.items():
             if k != "step" and isinstance(v, int | float) and math.isfinite(v):
                 self.trackers.add_scalar(f"train/{k}", v, row["step"])
+        return None
+
+    def non_finite(self, metrics: Mapping[str, float]) -> list[str]:
+        """The update metrics that stop this run: non-finite ones, but for its sparse metrics."""
+        return non_finite(metrics, self.sparse)
 
     def evaluation(self, row: dict[str, Any], return_std: float) -> None:
         """One eval.csv row; its mean and standard deviation also go to the trackers, flushed at once."""
@@ -123,14 +149,16 @@ class Recorder:
         clock_meta = {"step": clock.step, "train_time": clock.train_time, "compile_s": clock.compile_s}
         save_checkpoint(self.run_dir, arrays, {**clock_meta, **meta})
 
-    def divergence(self, step: int, non_finite: list[str], metrics: dict[str, float]) -> str:
-        """divergence.json, for a run stopped because ``non_finite`` became so; returns the message to raise."""
+    def diverged(self, clock: Clock, bad: list[str], metrics: dict[str, float], last_eval: float | None) -> str:
+        """divergence.json and status.json's ``diverged``, for a run stopped because ``bad`` became non-finite (its
+        last good checkpoint stays); returns the message to raise."""
         atomic_write_json(
             self.run_dir / "divergence.json",
-            {"step": step, "non_finite": non_finite, "metrics": {k: repr(v) for k, v in metrics.items()}},
+            {"step": clock.step, "non_finite": bad, "metrics": {k: repr(v) for k, v in metrics.items()}},
         )
+        self.status("diverged", clock, last_eval)
         return (
-            f"run diverged at step {step}: {', '.join(non_finite)} became non-finite; diagnostics in "
+            f"run diverged at step {clock.step}: {', '.join(bad)} became non-finite; diagnostics in "
             f"{self.run_dir / 'divergence.json'}, last good checkpoint kept"
         )
 

@@ -20,10 +20,8 @@ from dpsac import env_state, runs
 from dpsac.config import Config, ConfigError
 from dpsac.envs import EnvFactory, check_spaces, make_env
 from dpsac.evaluate import EVAL_COLUMNS
-from dpsac.train.health import DivergenceError
-from dpsac.train.lanes import episode_seed
+from dpsac.runs import DivergenceError, Interrupted, deferred_signals, episode_seed
 from dpsac.train.loop import EvalCallback, Trainer
-from dpsac.train.signals import Interrupted, deferred_signals
 from dpsac.train.task_process import check_sendable
 
 log = logging.getLogger(__name__)

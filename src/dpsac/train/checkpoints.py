@@ -13,7 +13,7 @@ import numpy as np
 from dpsac import runs
 from dpsac.buffer import DeviceStore
 from dpsac.config import ConfigError
-from dpsac.train.health import Window
+from dpsac.runs.window import Window
 from dpsac.train.lanes import Lane, stack
 
 log = logging.getLogger("dpsac")

@@ -12,12 +12,8 @@ import numpy as np
 from dpsac import env_state, runs
 from dpsac.config import Config, ConfigError
 from dpsac.envs import EnvSource, make_env
+from dpsac.runs import episode_seed
 from dpsac.train.task_process import TaskProcess
-
-
-def episode_seed(seed: int, episode: int) -> int:
-    """Each training episode's reset seed: a resumed run's fresh episode is as reproducible as any other."""
-    return int(np.random.SeedSequence([seed, episode]).generate_state(1)[0])
 
 
 def stack(arrays: list[np.ndarray]) -> np.ndarray:

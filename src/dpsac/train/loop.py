@@ -18,12 +18,13 @@ from dpsac.buffer import FIELDS
 from dpsac.config import Config
 from dpsac.envs import EnvFactory, EnvSource
 from dpsac.evaluate import EVAL_COLUMNS
+from dpsac.runs import DivergenceError, Interrupted
 from dpsac.runs.files import WriteError
-from dpsac.train import checkpoints, health
+from dpsac.runs.progress import speed
+from dpsac.runs.window import empty_window, window_means
+from dpsac.train import checkpoints
 from dpsac.train.evaluation import bias_columns, evaluate
-from dpsac.train.health import DivergenceError
 from dpsac.train.lanes import Lane, stack
-from dpsac.train.signals import Interrupted
 from dpsac.train.step import Step, buffer_on_device
 
 log = logging.getLogger("dpsac")
@@ -77,7 +78,7 @@ class Trainer:
         batch_spec = {k: jax.ShapeDtypeStruct(*v) for k, v in self.lanes[0].buffer.batch_spec(cfg.batch_size).items()}
         metric_shapes = jax.eval_shape(agent.update, self.step.lane_of(self.state, 0), batch_spec)[1]
         self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
-        self.window = health.empty_window(self.metric_shapes, len(self.lanes))
+        self.window = empty_window(self.metric_shapes, len(self.lanes))
 
         self.carry: checkpoints.Carry | None = None  # the loop's, where a resume restores it
         if resume and (
@@ -90,14 +91,15 @@ class Trainer:
                 restored.carry,
             )
         population = [lane.cfg.seed for lane in self.lanes] if len(self.lanes) > 1 else None
-        eval_columns, progress_columns = self._eval_columns(), self._progress_columns()
+        eval_columns = self._eval_columns()
         for n, lane in enumerate(self.lanes):
             try:
                 lane.record = runs.Recorder(
                     lane.cfg,
                     lane.run_dir,
                     eval_columns,
-                    progress_columns,
+                    self.metric_shapes,
+                    sparse=agent.sparse_metrics,
                     first_update=self.update_start,  # the step that ends the warm-up updates too
                     population=population,
                     purge_step=self.clock.step if resume else None,
@@ -113,12 +115,6 @@ class Trainer:
         from dpsac import bias
 
         return EVAL_COLUMNS + (bias.columns(self.agent.k) if self.cfg.bias_episodes else [])
-
-    def _progress_columns(self) -> list[str]:
-        cols = ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length"]
-        for k, shape in self.metric_shapes.items():
-            cols += [k] if shape == () else [f"{k}_{i + 1}" for i in range(shape[0])]
-        return cols
 
     def _live(self) -> list[tuple[int, Lane]]:
         """The seeds still training (not diverged), with their index in the stacked state."""
@@ -163,7 +159,7 @@ class Trainer:
                 updates += cfg.updates_per_step if sampled is not None else 0
                 if clock.step % cfg.log_every == 0 or clock.step == cfg.total_steps:
                     # speed over training time alone: evaluations, checkpoints and the compile are not in it
-                    sps = (clock.step - window_step) / max(clock.train_time - window_time, 1e-9)
+                    sps = speed(clock.step - window_step, clock.train_time - window_time)
                     self._log_progress(sps, updates)
                     bar.set_postfix_str(self._postfix(sps), refresh=False)
                     window_time, window_step, updates = clock.train_time, clock.step, 0
@@ -231,10 +227,11 @@ class Trainer:
         acts = np.asarray(sampled)
         live = self._live()
         if not np.all(np.isfinite(acts[[i for i, _ in live]])):
-            means = health.window_means(self.window, len(self.lanes))
+            means = window_means(self.window, len(self.lanes))
             for i, lane in live:
                 if not np.all(np.isfinite(acts[i])):
-                    self._diverge(lane, ["action", *health.non_finite(means[i], self.agent.sparse_metrics)], means[i])
+                    bad = ["action", *lane.record.non_finite(means[i])]
+                    self._diverge(lane, lane.record.diverged(self.clock, bad, means[i], lane.last_eval))
         return acts
 
     def _update(self, learning: bool) -> Any:
@@ -278,36 +275,28 @@ class Trainer:
 
     # --- what each event writes, through the lanes' recorders
 
-    def _log_progress(self, sps: float, updates: int) -> None:
-        means = health.window_means(self.window, len(self.lanes)) if updates else [{} for _ in self.lanes]
-        self.window = health.empty_window(self.metric_shapes, len(self.lanes))
+    def _log_progress(self, sps: float | None, updates: int) -> None:
+        means = window_means(self.window, len(self.lanes)) if updates else [{} for _ in self.lanes]
+        self.window = empty_window(self.metric_shapes, len(self.lanes))
         for i, lane in self._live():
-            metrics = means[i]
-            returns, lengths = lane.window_returns, lane.window_lengths
-            row: dict[str, Any] = {
-                "step": self.clock.step,
-                "wall_time": round(self.clock.train_time, 3),
-                "sps": round(sps, 2),
-                "updates": updates,
-                "episodes": lane.episode,
-                "train_return": float(np.mean(returns)) if returns else "",
-                "train_length": float(np.mean(lengths)) if lengths else "",
-                **metrics,
-            }
+            diverged = lane.record.progress(
+                self.clock,
+                sps,
+                updates,
+                lane.episode,
+                lane.window_returns,
+                lane.window_lengths,
+                means[i],
+                lane.last_eval,
+            )
             lane.window_returns, lane.window_lengths = [], []
-            bad = health.non_finite(metrics, self.agent.sparse_metrics)
-            if bad:
-                self._diverge(lane, bad, metrics)
-            else:
-                lane.record.progress(row)
+            if diverged is not None:
+                self._diverge(lane, diverged)
 
-    def _diverge(self, lane: Lane, bad: list[str], metrics: dict[str, float]) -> None:
-        """Stop a seed whose ``bad`` figures became non-finite: its ``divergence.json`` and status say so and its
-        last good checkpoint is kept; the other seeds of a population go on, and the run ends with
-        DivergenceError once they are done."""
-        lane.diverged = True
-        lane.divergence = lane.record.divergence(self.clock.step, bad, metrics)
-        lane.record.status("diverged", self.clock, lane.last_eval)
+    def _diverge(self, lane: Lane, divergence: str) -> None:
+        """Stop a seed whose figures became non-finite (its recorder has said so, ``divergence``): the other seeds
+        of a population go on, and the run ends with DivergenceError once they are done."""
+        lane.diverged, lane.divergence = True, divergence
         if len(self.lanes) > 1:  # the others go on; a run alone says it once, in the DivergenceError
             log.error("seed %d: %s", lane.cfg.seed, lane.divergence)
 

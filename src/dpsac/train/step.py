@@ -7,7 +7,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 from dpsac.config import Config
-from dpsac.train.health import Window, add_to_window
+from dpsac.runs.window import Window, add_to_window
 
 if TYPE_CHECKING:
     from dpsac.agents import Agent

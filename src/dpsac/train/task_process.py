@@ -12,7 +12,7 @@ import numpy as np
 from dpsac import env_state
 from dpsac.config import ConfigError
 from dpsac.envs import EnvFactory, EnvSource, make_env
-from dpsac.train.signals import ignore_stop_signals
+from dpsac.runs.signals import ignore_stop_signals
 
 
 class TaskProcess:

@@ -1,4 +1,4 @@
-"""Stopping a run between two steps: SIGTERM, SIGUSR2 and a first Ctrl-C checkpoint and stop it."""
+"""Stopping a run between two steps, for every trainer: SIGTERM, SIGUSR2 and a first Ctrl-C checkpoint and stop it."""
 
 from __future__ import annotations
 

@@ -1,20 +1,16 @@
-"""The metric window (each seed's update metrics summed on the device between two log rows) and the check
-that stops a seed whose figures became non-finite."""
+"""The metric window: each seed's update metrics summed between two progress rows, and their means for the row."""
 
 from __future__ import annotations
 
-import math
 from collections.abc import Collection, Mapping
 from typing import Any
 
 import numpy as np
 
-# {metric: (sums, counts)}, each [seeds, *metric shape]: what the update adds to and a log row averages
+from dpsac.runs.progress import metric_columns
+
+# {metric: (sums, counts)}, each [seeds, *metric shape]: what the updates add to and a progress row averages
 Window = dict[str, tuple[Any, Any]]
-
-
-class DivergenceError(RuntimeError):
-    """A loss, Q-value or temperature became non-finite; the run stopped and wrote diagnostics."""
 
 
 def empty_window(shapes: Mapping[str, tuple[int, ...]], seeds: int) -> Window:
@@ -35,20 +31,21 @@ def add_to_window(window: Window, metrics: Mapping[str, Any], sparse: Collection
     return new
 
 
+def add_means_to_window(window: Window, metrics: Mapping[str, float], n: int) -> None:
+    """Means over ``n`` updates (a peer's logger holds no more) added to a one-seed window, in place.
+
+    On the host in float64, as the peer logged them; ``add_to_window`` is traced JAX in float32."""
+    for k, v in metrics.items():
+        sums, counts = window.get(k, (np.zeros(1), np.zeros(1, np.int64)))
+        window[k] = (sums + n * v, counts + n)
+
+
 def window_means(window: Window, seeds: int) -> list[dict[str, float]]:
-    """Each seed's metrics averaged over the window, a vector metric as one column per member (name_1, ...)."""
+    """Each seed's metrics averaged over the window, in progress.csv's columns (``metric_columns``)."""
     sums = {k: (np.asarray(s), np.asarray(n)) for k, (s, n) in window.items()}
     out: list[dict[str, float]] = [{} for _ in range(seeds)]
     for k, (s, n) in sums.items():
         mean = np.where(n > 0, s / np.maximum(n, 1), np.nan)
         for i, m in enumerate(mean):
-            if m.shape == ():
-                out[i][k] = float(m)
-            else:
-                out[i].update({f"{k}_{j + 1}": float(v) for j, v in enumerate(m)})
+            out[i].update(zip(metric_columns(k, m.shape), map(float, m.reshape(-1)), strict=True))
     return out
-
-
-def non_finite(metrics: Mapping[str, float], sparse: Collection[str]) -> list[str]:
-    """The metrics that stop a run: non-finite ones, but for the sparse metrics (NaN where they do not apply)."""
-    return [k for k, v in metrics.items() if k not in sparse and not math.isfinite(v)]
