@@ -36,6 +36,9 @@ from dpsac.runs.window import Window, add_means_to_window, window_means
 
 log = logging.getLogger("dpsac")
 
+# why a resume of an SB3 run starts a fresh episode, whatever its task
+UNSAVABLE = "a Stable-Baselines3 run checkpoints its model and buffer, not its task"
+
 
 def train_metrics(model: Any, values: dict[str, Any], updates: range) -> dict[str, float]:
     """What one ``train()`` call of SB3 logged (``values``: its logger's ``name_to_value``), in dpsac's names and

@@ -17,7 +17,6 @@ from typing import Any, Literal, get_args, get_origin
 from dpsac import runs
 from dpsac.config import IMPLS, LABEL_PATTERN, Config, ConfigError
 from dpsac.envs import make_env
-from dpsac.peers.sb3_model import check_sb3
 
 SWEEP_DIR = "_sweep"  # the sweep's own records, beside its runs under out
 
@@ -185,6 +184,7 @@ def plan(
     a worker trains together (see ``populations``).
     """
     from dpsac.agents import algorithm, resolve  # here: dpsac.report imports this package, and never the agents
+    from dpsac.train import implementation  # as the agents: dpsac.report imports this package, never a trainer
 
     if preset is not None:
         if preset not in PRESETS:
@@ -230,8 +230,7 @@ def plan(
                         label = f"sb3-{label}" if impl == "sb3" else label
                     cfg = Config(algo=algo, env=env, seed=seed, label=label, impl=impl, **base)  # type: ignore[arg-type]
                     resolve(cfg)  # the grid and --set: a bad value here is bad for the whole sweep
-                    if impl == "sb3":
-                        check_sb3(cfg)
+                    implementation(cfg)  # and what its implementation cannot train
                     if variant is not None:
                         cfg = cfg.replace(**variant.overrides)
                         try:
