@@ -22,7 +22,7 @@ from dpsac.runs import DivergenceError, Interrupted
 from dpsac.runs.files import WriteError
 from dpsac.runs.progress import speed
 from dpsac.runs.window import empty_window, window_means
-from dpsac.train import checkpoints
+from dpsac.train import resume_state
 from dpsac.train.evaluation import bias_columns, evaluate
 from dpsac.train.lanes import Lane, stack
 from dpsac.train.step import Step, buffer_on_device
@@ -80,9 +80,9 @@ class Trainer:
         self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
         self.window = empty_window(self.metric_shapes, len(self.lanes))
 
-        self.carry: checkpoints.Carry | None = None  # the loop's, where a resume restores it
+        self.carry: resume_state.Carry | None = None  # the loop's, where a resume restores it
         if resume and (
-            restored := checkpoints.restore(self.lanes, self.state, self.store, self.step.lane_of, self.window)
+            restored := resume_state.restore(self.lanes, self.state, self.store, self.step.lane_of, self.window)
         ):
             self.state, self.act_key, self.clock, self.carry = (
                 restored.state,
@@ -168,8 +168,8 @@ class Trainer:
                     bar.set_postfix_str(self._postfix(None), refresh=False)
                 halting = self.stopped or self.signal is not None  # a callback or a signal: checkpoint, then stop
                 if clock.step % cfg.checkpoint_every == 0 or clock.step == cfg.total_steps or halting:
-                    carry = checkpoints.Carry(sampled, self.window, updates, window_step, window_time)
-                    checkpoints.save(
+                    carry = resume_state.Carry(sampled, self.window, updates, window_step, window_time)
+                    resume_state.save(
                         self._live(), self.state, self.act_key, self.store, clock, self.step.lane_of, carry
                     )
                 if self.stopped:

@@ -1,5 +1,5 @@
-"""A population's checkpoint: each seed's agent state, buffer, acting key, counters and the episode under way
-into its own run directory (an ordinary run's checkpoint), and back."""
+"""The trainer's carried state for an exact resume: each seed's agent state, buffer, acting key, counters, the
+loop's carry and the episode under way into its own run directory (an ordinary run's checkpoint), and back."""
 
 from __future__ import annotations
 
