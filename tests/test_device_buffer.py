@@ -85,7 +85,7 @@ def test_a_checkpoint_resumes_with_the_buffer_on_either_side(tmp_path: Path) -> 
 
 
 def test_auto_keeps_the_buffer_on_the_host_where_jax_runs_on_the_cpu() -> None:
-    from dpsac.train.step import buffer_on_device
+    from dpsac.buffer import buffer_on_device
 
     assert not buffer_on_device(Config())  # the tests run JAX on the CPU (conftest)
     assert buffer_on_device(Config(buffer_device="device")) and not buffer_on_device(Config(buffer_device="host"))

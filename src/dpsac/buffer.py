@@ -7,16 +7,24 @@ resumed run samples the same minibatches an uninterrupted one would.
 With ``stored=False`` the buffer keeps its bookkeeping only (write position, size, generator) and the
 contents live on the accelerator (``DeviceStore``): the same slots are written and the same indices drawn,
 so a run's minibatches do not depend on where its buffer lives.
+
+A population's buffers, one per seed, have one interface wherever their contents live (``Buffers``:
+``HostBuffers`` or ``DeviceBuffers``, as ``make_buffers`` picks), so that the trainer has one update path.
 """
 
 from __future__ import annotations
 
 import json
-from typing import Any
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 
+from dpsac.config import Config
+
 FIELDS = ("obs", "act", "rew", "next_obs", "terminated")
+# one transition, by field: obs [obs_dim], act [act_dim], rew and terminated scalars, next_obs [obs_dim]
+Transition = Mapping[str, Any]
 
 
 def field_shapes(obs_dim: int, act_dim: int) -> dict[str, tuple[int, ...]]:
@@ -68,10 +76,6 @@ class ReplayBuffer:
     def sample(self, batch_size: int) -> dict[str, np.ndarray]:
         idx = self.sample_indices(batch_size)
         return {f: getattr(self, f)[idx] for f in FIELDS}
-
-    def batch_spec(self, batch_size: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
-        """Shape and dtype of each field of a minibatch, without drawing one."""
-        return {f: ((batch_size, *getattr(self, f).shape[1:]), getattr(self, f).dtype) for f in FIELDS}
 
     # --- checkpointing: arrays for safetensors, the rest as JSON-able data
     def state_arrays(self) -> dict[str, np.ndarray]:
@@ -148,3 +152,119 @@ class DeviceStore:
         for f in FIELDS:
             n = arrays[f].shape[0]
             self.arrays[f] = self.arrays[f].at[i, :n].set(jnp.asarray(arrays[f]))
+
+
+def buffer_on_device(cfg: Config) -> bool:
+    """Config.buffer_device resolved: auto puts the buffer on the device where JAX runs on a GPU."""
+    if cfg.buffer_device != "auto":
+        return cfg.buffer_device == "device"
+    import jax
+
+    return jax.default_backend() not in ("cpu",)
+
+
+def batch_spec(batch_size: int, obs_dim: int, act_dim: int) -> dict[str, tuple[tuple[int, ...], np.dtype]]:
+    """Shape and dtype of each field of a minibatch, without drawing one."""
+    return {f: ((batch_size, *s), np.dtype(np.float32)) for f, s in field_shapes(obs_dim, act_dim).items()}
+
+
+class Buffers(Protocol):
+    """A population's replay buffers D, one per seed, wherever their contents live.
+
+    ``add`` stores a step's transitions; ``draw`` takes what the jitted update is given, and ``gather`` (traced
+    inside it) makes each seed's minibatch of it; ``state`` and ``load`` round-trip one seed's buffer through
+    its checkpoint, in the same arrays wherever it lived.
+    """
+
+    def add(self, transitions: Mapping[int, Transition]) -> None:
+        """Each seed's transition of this step, by its index in the population (the seeds still training)."""
+        ...
+
+    def draw(self, updates: int, batch_size: int) -> Any:
+        """Every seed's minibatch slots, U draws of B where ``updates`` U > 1, drawn from its own generator."""
+        ...
+
+    @staticmethod
+    def gather(drawn: Any) -> dict[str, Any]:
+        """The minibatches [S, B, ...] ([S, U, B, ...]) of what ``draw`` gave (traceable)."""
+        ...
+
+    def state(self, i: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        """Seed ``i``'s buffer for its checkpoint: the filled part of its contents, and its bookkeeping."""
+        ...
+
+    def load(self, i: int, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        """Seed ``i``'s buffer from its checkpoint (ValueError or KeyError where they do not fit)."""
+        ...
+
+
+class HostBuffers:
+    """The buffers' contents in host memory: each minibatch is gathered there and sent to the update whole."""
+
+    def __init__(self, seeds: Sequence[int], capacity: int, obs_dim: int, act_dim: int) -> None:
+        self.buffers = [ReplayBuffer(capacity, obs_dim, act_dim, seed) for seed in seeds]
+
+    def add(self, transitions: Mapping[int, Transition]) -> None:
+        for i, t in transitions.items():
+            self.buffers[i].add(**t)
+
+    def draw(self, updates: int, batch_size: int) -> dict[str, np.ndarray]:
+        per_seed = []
+        for buffer in self.buffers:
+            draws = [buffer.sample(batch_size) for _ in range(updates)]  # in the order U separate updates draw them
+            per_seed.append(draws[0] if updates == 1 else {k: np.stack([d[k] for d in draws]) for k in draws[0]})
+        return {k: np.stack([p[k] for p in per_seed]) for k in per_seed[0]}
+
+    @staticmethod
+    def gather(drawn: Any) -> dict[str, Any]:
+        return drawn  # gathered on the host by ``draw``
+
+    def state(self, i: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        return self.buffers[i].state_arrays(), self.buffers[i].state_meta()
+
+    def load(self, i: int, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        self.buffers[i].load_state(arrays, meta)
+
+
+class DeviceBuffers:
+    """The buffers' contents on the accelerator (``DeviceStore``), each seed's bookkeeping and generator on the
+    host (``ReplayBuffer(stored=False)``): per step only the new transitions and the minibatches' indices cross."""
+
+    def __init__(self, seeds: Sequence[int], capacity: int, obs_dim: int, act_dim: int) -> None:
+        import jax
+
+        self.buffers = [ReplayBuffer(capacity, obs_dim, act_dim, seed, stored=False) for seed in seeds]
+        self.store = DeviceStore(len(seeds), capacity, obs_dim, act_dim)
+        # a call of its own, the store donated: traced into the update, XLA copied the whole store every step
+        self._insert = jax.jit(DeviceStore.insert, donate_argnums=0)
+        self._last: list[Transition] = [{} for _ in seeds]  # each seed's last transition, and its slot
+        self._slots = np.zeros(len(seeds), np.int32)
+
+    def add(self, transitions: Mapping[int, Transition]) -> None:
+        for i, t in transitions.items():
+            self._slots[i], self._last[i] = self.buffers[i].add(**t), t
+        # a seed that no longer steps (diverged) has its last transition written again where it already is
+        new = {f: np.stack([np.asarray(t[f], np.float32) for t in self._last]) for f in FIELDS}
+        self.store.arrays = self._insert(self.store.arrays, new, self._slots.copy())
+
+    def draw(self, updates: int, batch_size: int) -> tuple[dict[str, Any], np.ndarray]:
+        per_seed = [np.stack([b.sample_indices(batch_size) for _ in range(updates)]) for b in self.buffers]
+        return self.store.arrays, np.stack([p[0] if updates == 1 else p for p in per_seed])
+
+    @staticmethod
+    def gather(drawn: Any) -> dict[str, Any]:
+        arrays, idx = drawn  # gathered where the buffer lives: only the indices crossed from the host
+        return DeviceStore.gather(arrays, idx)
+
+    def state(self, i: int) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+        return self.store.lane_arrays(i, self.buffers[i].size), self.buffers[i].state_meta()
+
+    def load(self, i: int, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> None:
+        self.buffers[i].load_state(arrays, meta)  # checks the shapes, which the store trusts
+        self.store.load_lane(i, arrays)
+
+
+def make_buffers(cfg: Config, seeds: Sequence[int], obs_dim: int, act_dim: int) -> Buffers:
+    """The population's buffers, on the device or the host as ``cfg.buffer_device`` resolves (``buffer_on_device``)."""
+    where = DeviceBuffers if buffer_on_device(cfg) else HostBuffers
+    return where(seeds, cfg.buffer_size, obs_dim, act_dim)

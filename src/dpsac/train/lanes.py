@@ -1,4 +1,4 @@
-"""A lane: one seed of a population, with its task, replay buffer, random streams and current episode."""
+"""A lane: one seed of a population, with its task, random streams and current episode."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ import gymnasium as gym
 import numpy as np
 
 from dpsac import env_state, runs
+from dpsac.buffer import Transition
 from dpsac.config import Config, ConfigError
 from dpsac.envs import EnvSource, make_env
 from dpsac.runs import episode_seed
@@ -22,13 +23,12 @@ def stack(arrays: list[np.ndarray]) -> np.ndarray:
 
 
 class Lane:
-    """One seed of the population: its task, buffer, random streams and episode, and the recorder of its run."""
+    """One seed of the population: its task, random streams and episode, and the recorder of its run (its replay
+    buffer is the population's ``Buffers``)."""
 
     record: runs.Recorder
 
-    def __init__(self, cfg: Config, run_dir: Path, source: EnvSource, on_device: bool) -> None:
-        from dpsac.buffer import ReplayBuffer
-
+    def __init__(self, cfg: Config, run_dir: Path, source: EnvSource) -> None:
         self.cfg, self.run_dir = cfg, run_dir
         self.task: gym.Env | TaskProcess
         if cfg.env_processes:
@@ -39,10 +39,6 @@ class Lane:
             # an instance serves training; evaluation gets its own copy, so episodes do not interleave
             self.eval_env, _ = make_env(copy.deepcopy(self.task.unwrapped) if isinstance(source, gym.Env) else source)
         self.act = np.zeros(0, np.float32)  # the action sent, until its outcome is received
-        # on_device: the contents go to the trainer's DeviceStore; this one keeps the slots and the generator
-        self.buffer = ReplayBuffer(cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim, cfg.seed, not on_device)
-        self.slot = 0  # where the last transition went
-        self.last: dict[str, Any] = {}  # the last transition, for the DeviceStore
         self.warmup_rng = np.random.Generator(np.random.PCG64([cfg.seed, 1]))  # uniform warm-up actions
         self.episode = 0  # training episodes started
         self.resumed_episode = False  # a resume put the task back mid-episode: the loop does not reset it
@@ -72,17 +68,21 @@ class Lane:
         if isinstance(self.task, TaskProcess):
             self.task.send(act)
 
-    def receive(self) -> None:
-        """Finish the step: store the transition, and start the next episode where this one ended."""
+    def receive(self) -> Transition:
+        """Finish the step: its transition (for the replay buffer), and the next episode started where this one
+        ended."""
         act = self.act
         if isinstance(self.task, TaskProcess):
             next_obs, rew, terminated, truncated = self.task.receive()
         else:
             next_obs, rew, terminated, truncated, _ = self.task.step(act)
-        scaled = float(rew) * self.cfg.reward_scale
-        self.slot = self.buffer.add(self.obs, act, scaled, next_obs, bool(terminated))
-        if not self.buffer.stored:
-            self.last = {"obs": self.obs, "act": act, "rew": scaled, "next_obs": next_obs, "terminated": terminated}
+        transition = {
+            "obs": self.obs,
+            "act": act,
+            "rew": float(rew) * self.cfg.reward_scale,
+            "next_obs": np.array(next_obs, np.float32),  # a copy: a task may reuse its array at the reset below
+            "terminated": bool(terminated),
+        }
         self.ep_return += float(rew)
         self.ep_length += 1
         self.obs = np.asarray(next_obs)
@@ -91,6 +91,7 @@ class Lane:
             self.window_lengths.append(self.ep_length)
             self.episode += 1
             self.reset()
+        return transition
 
     def episode_state(self) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
         """The episode under way, for a checkpoint: the task's state, its observation, the return and length so

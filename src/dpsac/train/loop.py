@@ -14,7 +14,7 @@ import gymnasium as gym
 import numpy as np
 
 from dpsac import runs
-from dpsac.buffer import FIELDS
+from dpsac.buffer import batch_spec, make_buffers
 from dpsac.config import Config
 from dpsac.envs import EnvFactory, EnvSource
 from dpsac.evaluate import EVAL_COLUMNS
@@ -25,7 +25,7 @@ from dpsac.runs.window import empty_window, window_means
 from dpsac.train import resume_state
 from dpsac.train.evaluation import bias_columns, evaluate
 from dpsac.train.lanes import Lane, stack
-from dpsac.train.step import Step, buffer_on_device
+from dpsac.train.step import Step
 
 log = logging.getLogger("dpsac")
 
@@ -58,9 +58,9 @@ class Trainer:
         self.cfg, self.progress, self.callbacks = cfgs[0], progress, list(callbacks)
         cfg = self.cfg
         source: EnvSource = cfg.env if env is None else env
-        on_device = buffer_on_device(cfg)
-        self.lanes = [Lane(c, d, source, on_device) for c, d in zip(cfgs, run_dirs, strict=True)]
-        self.spaces = self.lanes[0].spaces
+        self.lanes = [Lane(c, d, source) for c, d in zip(cfgs, run_dirs, strict=True)]
+        self.spaces = spaces = self.lanes[0].spaces
+        self.buffers = make_buffers(cfg, [c.seed for c in cfgs], spaces.obs_dim, spaces.act_dim)  # each seed's D
         self.stopped = False  # a callback asked to stop
         self.signal: int | None = None  # a SIGTERM or SIGINT to honour at the end of the current step
         self.agent = agent = make_agent(cfg, self.spaces)
@@ -69,20 +69,17 @@ class Trainer:
         self.act_key = jnp.stack([k[1] for k in keys])
         self.clock = runs.Clock()
         self.update_start = max(cfg.exploration_steps or 0, cfg.batch_size)
-        self.step = Step(agent, cfg, len(self.lanes), on_device)
-        self.store = None
-        if on_device:
-            from dpsac.buffer import DeviceStore
-
-            self.store = DeviceStore(len(self.lanes), cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim)
-        batch_spec = {k: jax.ShapeDtypeStruct(*v) for k, v in self.lanes[0].buffer.batch_spec(cfg.batch_size).items()}
-        metric_shapes = jax.eval_shape(agent.update, self.step.lane_of(self.state, 0), batch_spec)[1]
+        self.step = Step(agent, cfg, len(self.lanes), self.buffers.gather)
+        batch = {
+            k: jax.ShapeDtypeStruct(*v) for k, v in batch_spec(cfg.batch_size, spaces.obs_dim, spaces.act_dim).items()
+        }
+        metric_shapes = jax.eval_shape(agent.update, self.step.lane_of(self.state, 0), batch)[1]
         self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
         self.window = empty_window(self.metric_shapes, len(self.lanes))
 
         self.carry: resume_state.Carry | None = None  # the loop's, where a resume restores it
         if resume and (
-            restored := resume_state.restore(self.lanes, self.state, self.store, self.step.lane_of, self.window)
+            restored := resume_state.restore(self.lanes, self.state, self.buffers, self.step.lane_of, self.window)
         ):
             self.state, self.act_key, self.clock, self.carry = (
                 restored.state,
@@ -141,8 +138,8 @@ class Trainer:
                 acts = self._act(sampled)  # act: uniform in the warm-up, else the policy's
                 for i, lane in self._live():
                     lane.send(acts[i])  # step every seed's task (in parallel, with env_processes)...
-                for _, lane in self._live():
-                    lane.receive()  # ...store the transition, and reset where the episode ended
+                # ...observe, and reset where the episode ended; store each seed's transition in its D
+                self.buffers.add({i: lane.receive() for i, lane in self._live()})
                 clock.step += 1
                 learning = clock.step >= self.update_start
                 if learning and clock.compile_s is None:  # the first update compiles: timed apart
@@ -170,7 +167,7 @@ class Trainer:
                 if clock.step % cfg.checkpoint_every == 0 or clock.step == cfg.total_steps or halting:
                     carry = resume_state.Carry(sampled, self.window, updates, window_step, window_time)
                     resume_state.save(
-                        self._live(), self.state, self.act_key, self.store, clock, self.step.lane_of, carry
+                        self._live(), self.state, self.act_key, self.buffers, clock, self.step.lane_of, carry
                     )
                 if self.stopped:
                     log.info("stopped at step %d: a callback asked to", clock.step)
@@ -235,43 +232,16 @@ class Trainer:
         return acts
 
     def _update(self, learning: bool) -> Any:
-        """The step's transitions into the DeviceStore (if any) and, once learning, the update and the next
-        actions sampled from the updated policy; None before learning."""
-        obs = stack([lane.obs for lane in self.lanes])
-        if self.store is None:
-            if not learning:
-                return None
-            batch = self._sample()
-            self.state, self.window, sampled, self.act_key = self.step.update_and_act(
-                self.state, batch, self.window, obs, self.act_key
-            )
-            return sampled
-        assert self.step.insert is not None and self.step.gather_update_and_act is not None
-        # a diverged seed no longer steps: its last transition is written again where it already is
-        new = {f: stack([np.asarray(lane.last[f], np.float32) for lane in self.lanes]) for f in FIELDS}
-        slots = np.array([lane.slot for lane in self.lanes], np.int32)
-        self.store.arrays = self.step.insert(self.store.arrays, new, slots)  # in place: the store is donated
+        """Once learning, the update on each seed's minibatch from its D and the next actions sampled from the
+        updated policy; None before learning."""
         if not learning:
             return None
-        self.state, self.window, sampled, self.act_key = self.step.gather_update_and_act(
-            self.state, self.store.arrays, self._sample_indices(), self.window, obs, self.act_key
+        obs = stack([lane.obs for lane in self.lanes])
+        drawn = self.buffers.draw(self.cfg.updates_per_step, self.cfg.batch_size)
+        self.state, self.window, sampled, self.act_key = self.step.update_and_act(
+            self.state, drawn, self.window, obs, self.act_key
         )
         return sampled
-
-    def _sample_indices(self) -> np.ndarray:
-        """Each seed's minibatch slots [S, B] ([S, U, B] with U updates per step), drawn as ``_sample`` draws."""
-        u, b = self.cfg.updates_per_step, self.cfg.batch_size
-        per_lane = [np.stack([lane.buffer.sample_indices(b) for _ in range(u)]) for lane in self.lanes]
-        return np.stack([p[0] if u == 1 else p for p in per_lane])
-
-    def _sample(self) -> dict[str, np.ndarray]:
-        """Each seed's minibatch, stacked [S, B, ...]; with U updates per step, U of them [S, U, B, ...]."""
-        u, b = self.cfg.updates_per_step, self.cfg.batch_size
-        per_lane = []
-        for lane in self.lanes:
-            draws = [lane.buffer.sample(b) for _ in range(u)]  # in the order U separate updates draw them
-            per_lane.append(draws[0] if u == 1 else {k: np.stack([d[k] for d in draws]) for k in draws[0]})
-        return {k: stack([p[k] for p in per_lane]) for k in per_lane[0]}
 
     # --- what each event writes, through the lanes' recorders
 

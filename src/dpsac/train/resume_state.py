@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 
 from dpsac import runs
-from dpsac.buffer import DeviceStore
+from dpsac.buffer import Buffers
 from dpsac.config import ConfigError
 from dpsac.runs.window import Window
 from dpsac.train.lanes import Lane, stack
@@ -46,7 +46,7 @@ def save(
     lanes: Sequence[tuple[int, Lane]],
     state: Any,
     act_key: Any,
-    store: DeviceStore | None,
+    buffers: Buffers,
     clock: runs.Clock,
     lane_of: Callable[[Any, int], Any],
     carry: Carry,
@@ -54,7 +54,7 @@ def save(
     """Each live seed's checkpoint, written through its recorder."""
     for i, lane in lanes:
         arrays = runs.flatten_named(lane_of(state, i), "agent")
-        contents = lane.buffer.state_arrays() if store is None else store.lane_arrays(i, lane.buffer.size)
+        contents, buffer_meta = buffers.state(i)
         arrays.update({f"buffer.{k}": v for k, v in contents.items()})
         arrays["act_key"] = np.asarray(act_key[i])
         for k, (sums, counts) in carry.window.items():
@@ -64,7 +64,7 @@ def save(
         meta: dict[str, Any] = {
             "episode": lane.episode,
             "last_eval": lane.last_eval,
-            "buffer": lane.buffer.state_meta(),
+            "buffer": buffer_meta,
             "warmup_rng": lane.warmup_rng.bit_generator.state,
             "loop": {
                 "updates": carry.updates,
@@ -84,7 +84,7 @@ class _DoesNotFit(Exception):
 
 
 def restore(
-    lanes: Sequence[Lane], state: Any, store: DeviceStore | None, lane_of: Callable[[Any, int], Any], window: Window
+    lanes: Sequence[Lane], state: Any, buffers: Buffers, lane_of: Callable[[Any, int], Any], window: Window
 ) -> Restored | None:
     """The population at the checkpoint every seed holds (``runs.population_resume_step``), its lanes' buffers,
     generators and episodes restored and their logs cut back to it; None: start afresh. A checkpoint that does not
@@ -100,7 +100,7 @@ def restore(
     first = True
     while True:
         try:
-            restored = _restore_at(None if first and len(lanes) == 1 else step, lanes, state, store, lane_of, window)
+            restored = _restore_at(None if first and len(lanes) == 1 else step, lanes, state, buffers, lane_of, window)
             break
         except _DoesNotFit as e:
             earlier = sorted((s for s in held if s < step), reverse=True)
@@ -120,7 +120,7 @@ def _restore_at(
     step: int | None,
     lanes: Sequence[Lane],
     state: Any,
-    store: DeviceStore | None,
+    buffers: Buffers,
     lane_of: Callable[[Any, int], Any],
     window: Window,
 ) -> Restored:
@@ -137,7 +137,7 @@ def _restore_at(
         try:
             states.append(runs.unflatten_named(lane_of(state, i), arrays, "agent"))
             contents = {k[len("buffer.") :]: v for k, v in arrays.items() if k.startswith("buffer.")}
-            lane.buffer.load_state(contents, meta["buffer"])
+            buffers.load(i, contents, meta["buffer"])
             act_keys.append(jnp.asarray(arrays["act_key"]))
             lane.warmup_rng.bit_generator.state = meta["warmup_rng"]
             if type(meta["episode"]) is not int or "last_eval" not in meta:
@@ -148,16 +148,14 @@ def _restore_at(
                 f"configuration ({e})"
             ) from None
         metas.append(meta)
-        loaded.append((arrays, contents))
-    for i, (lane, meta, (arrays, contents)) in enumerate(zip(lanes, metas, loaded, strict=True)):
-        if store is not None:
-            store.load_lane(i, contents)
+        loaded.append(arrays)
+    for lane, meta, arrays in zip(lanes, metas, loaded, strict=True):
         _restore_episode(lane, arrays, meta)
         lane.last_eval = meta["last_eval"]
     meta = metas[0]
     clock = runs.Clock(int(meta["step"]), float(meta["train_time"]), meta["compile_s"])
     try:
-        carry = _carry(metas, [a for a, _ in loaded], window)
+        carry = _carry(metas, loaded, window)
     except (KeyError, ValueError, TypeError) as e:
         raise _DoesNotFit(
             f"the checkpoint at step {clock.step} in {str(lanes[0].run_dir)!r} does not fit ({e})"

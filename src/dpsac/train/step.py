@@ -1,5 +1,5 @@
 """The jitted calls of one environment step, built once from an agent: the update with the next action, the
-scan over several updates, the map over a population's seeds, and the minibatch gathered on the device."""
+scan over several updates, the map over a population's seeds, and the minibatch gathered where the buffers are."""
 
 from __future__ import annotations
 
@@ -57,19 +57,11 @@ def over_lanes(f: Callable[..., Any], n: int) -> Callable[..., Any]:
     return one
 
 
-def buffer_on_device(cfg: Config) -> bool:
-    """Config.buffer_device resolved: auto puts the buffer on the device where JAX runs on a GPU."""
-    if cfg.buffer_device != "auto":
-        return cfg.buffer_device == "device"
-    import jax
-
-    return jax.default_backend() not in ("cpu",)
-
-
 class Step:
     """The compiled calls the loop makes for ``lanes`` seeds, each over all of them at once."""
 
-    def __init__(self, agent: Agent, cfg: Config, lanes: int, on_device: bool) -> None:
+    def __init__(self, agent: Agent, cfg: Config, lanes: int, gather: Callable[[Any], dict[str, Any]]) -> None:
+        """``gather``: the minibatches of what the population's buffers drew (``Buffers.gather``)."""
         import jax
 
         def explore(policy: Any, obs: Any, key: Any) -> tuple[Any, Any]:
@@ -86,22 +78,14 @@ class Step:
             return state, window, act, key
 
         per_lane = over_lanes(update_and_act, lanes)
-        self.update_and_act = jax.jit(per_lane, donate_argnums=(0, 2))
-        self.gather_update_and_act: Callable[..., Any] | None = None
-        self.insert: Callable[..., Any] | None = None
-        if on_device:
-            from dpsac.buffer import DeviceStore
 
-            def gather_update_and_act(
-                state: Any, store: Any, idx: Any, window: Window, obs: Any, key: Any
-            ) -> tuple[Any, Any, Any, Any]:
-                # the minibatch gathered where the buffer lives: only the indices cross from the host. The
-                # step's transitions go in by a call of their own (``insert``): traced into this one, XLA
-                # copied the whole store every step
-                return per_lane(state, DeviceStore.gather(store, idx), window, obs, key)
+        def gather_update_and_act(
+            state: Any, drawn: Any, window: Window, obs: Any, key: Any
+        ) -> tuple[Any, Any, Any, Any]:
+            # the minibatch gathered where the buffers live (on the device, only the indices crossed)
+            return per_lane(state, gather(drawn), window, obs, key)
 
-            self.gather_update_and_act = jax.jit(gather_update_and_act, donate_argnums=(0, 3))
-            self.insert = jax.jit(DeviceStore.insert, donate_argnums=0)
+        self.update_and_act = jax.jit(gather_update_and_act, donate_argnums=(0, 2))
         self.explore = jax.jit(over_lanes(explore, lanes))
         self.greedy = jax.jit(lambda policy, obs: agent.greedy(policy, obs[None])[0])
 
