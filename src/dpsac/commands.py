@@ -15,9 +15,9 @@ EXIT_BAD_INPUT, EXIT_DIVERGED = 2, 3
 
 
 def cmd_train(ns: argparse.Namespace, cfg: Config) -> int:
-    from dpsac.runs import CheckpointWriteError
+    from dpsac.runs import CheckpointWriteError, DivergenceError, Interrupted
     from dpsac.runs.files import WriteError
-    from dpsac.train import DivergenceError, Interrupted, train_population
+    from dpsac.train.start import train_population
 
     if ns.seeds is not None and getattr(ns, "seed_given", cfg.seed != 0):
         raise ConfigError(f"--seed {cfg.seed} and --seeds {' '.join(map(str, ns.seeds))} conflict: give one")

@@ -29,52 +29,24 @@ log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
-class Runs:
-    """The runs of one ``train_population`` call, their directories prepared and config.json written."""
+class Peer:
+    """Another library's trainer (``dpsac.peers``), as ``train_population`` uses it: one seed at a time."""
 
-    cfgs: list[Config]
-    run_dirs: list[Path]
-    resuming: list[bool]  # each: whether it goes on from its checkpoint
-    device: Any  # the JAX device
-    progress: bool
-    env: EnvFactory | gym.Env | None
-    callbacks: Sequence[EvalCallback]
+    train: Callable[[Config, Path, bool], None]  # (cfg, run_dir, resume): one run, its config.json written
+    unsavable: str  # why a resume of its runs starts a fresh episode, whatever the task
 
 
-@dataclass(frozen=True)
-class Implementation:
-    """Who trains a configuration's runs, as ``train_population`` needs to know it."""
-
-    train: Callable[[Runs], None]
-    unsavable: str | None = None  # why none of its runs checkpoints its task's episode; None: the task says
-
-
-def implementation(cfg: Config) -> Implementation:
-    """Who trains ``cfg``'s runs (``cfg.impl``), chosen here alone, for ``dpsac train`` and a sweep alike: dpsac's
-    ``Trainer``, or a peer, which refuses first (ConfigError, before anything is written) what it cannot train."""
+def implementation(cfg: Config) -> Peer | None:
+    """Who trains ``cfg``'s runs (``cfg.impl``), chosen here alone, for ``dpsac train`` and a sweep alike: None for
+    dpsac's own ``Trainer``, or the peer, which first refuses what it cannot train (ConfigError, before anything is
+    written)."""
     if cfg.impl == "sb3":
         from dpsac.peers.sb3 import UNSAVABLE, train_sb3
         from dpsac.peers.sb3_model import check_sb3
 
         check_sb3(cfg)
-
-        def sb3(r: Runs) -> None:
-            for c, run_dir, resumed in zip(r.cfgs, r.run_dirs, r.resuming, strict=True):  # one seed at a time
-                train_sb3(c, run_dir, resume=resumed)
-
-        return Implementation(sb3, UNSAVABLE)
-    return Implementation(_train_dpsac)
-
-
-def _train_dpsac(r: Runs) -> None:
-    import jax
-
-    with jax.default_device(r.device):
-        trainer = Trainer(
-            r.cfgs, r.run_dirs, resume=r.resuming[0], progress=r.progress, env=r.env, callbacks=r.callbacks
-        )
-        with deferred_signals(trainer):
-            trainer.run()
+        return Peer(train_sb3, UNSAVABLE)
+    return None
 
 
 def train(
@@ -169,7 +141,7 @@ def train_population(
     from dpsac.agents import resolve  # here, not above: dpsac.report imports this package and never the agents
 
     cfgs = [resolve(dataclasses.replace(cfg, seed=s)) for s in seeds]
-    trains = implementation(cfgs[0])
+    peer = implementation(cfgs[0])
     run_dirs = [runs.run_dir_for(c.out, c) for c in cfgs]
     resuming = [
         runs.prepare_run_dir(d, c, resume=resume, overwrite=overwrite) for c, d in zip(cfgs, run_dirs, strict=True)
@@ -192,7 +164,8 @@ def train_population(
         probe.close()
     else:
         spaces, unsavable = check_spaces(cfg.env, env), env_state.unsavable(env)
-    unsavable = trains.unsavable or unsavable
+    if peer is not None:
+        unsavable = peer.unsavable
     if unsavable is not None and not any(resuming):
         log.warning("a resume of this run starts a fresh episode where it stopped: %s", unsavable)
     resume_kind = {"resume": "exact"} if unsavable is None else {"resume": "fresh-episode", "resume_why": unsavable}
@@ -212,5 +185,14 @@ def train_population(
             if len(seeds) > 1:
                 derived["population"] = seeds  # trained together, in one process
             runs.atomic_write_json(run_dir / "config.json", runs.provenance(c, derived))
-    trains.train(Runs(cfgs, run_dirs, resuming, dev, progress, env, callbacks))
+    if peer is not None:
+        for c, run_dir, resumed in zip(cfgs, run_dirs, resuming, strict=True):
+            peer.train(c, run_dir, resumed)
+        return run_dirs
+    import jax
+
+    with jax.default_device(dev):
+        trainer = Trainer(cfgs, run_dirs, resume=resuming[0], progress=progress, env=env, callbacks=callbacks)
+        with deferred_signals(trainer):
+            trainer.run()
     return run_dirs
