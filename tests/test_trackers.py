@@ -12,7 +12,7 @@ from dpsac.agents import resolve
 from dpsac.cli import main
 from dpsac.config import Config, ConfigError
 from dpsac.runs import config_differences
-from dpsac.trackers import WANDB_ID_FILE, Trackers
+from dpsac.runs.trackers import WANDB_ID_FILE, Trackers
 
 
 @pytest.fixture
@@ -81,7 +81,7 @@ def test_tensorboard_writes_without_importing_torch_which_stays_importable(tmp_p
         "from pathlib import Path\n"
         "from dpsac.agents import resolve\n"
         "from dpsac.config import Config\n"
-        "from dpsac.trackers import Trackers\n"
+        "from dpsac.runs.trackers import Trackers\n"
         f"t = Trackers(resolve(Config()), Path({str(tmp_path)!r}), purge_step=None)\n"
         "t.add_scalar('eval/return_mean', 1.5, 10)\n"
         "t.close()\n"

@@ -26,7 +26,7 @@ from dpsac.config import ConfigError
 from dpsac.envs import make_env
 from dpsac.report import make_report
 from dpsac.runs.files import CSVLog, WriteError, atomic_write_bytes, overwrite_in_place
-from dpsac.trackers import EventFile
+from dpsac.runs.trackers import EventFile
 from toy_envs import PointEnv
 
 from helpers import random_policy, read_rows, write_run

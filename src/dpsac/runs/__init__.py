@@ -1,9 +1,9 @@
 """The run directory: configuration, metrics, evaluations and checkpoints, all written atomically.
 
 Every trainer (dpsac's, ``dpsac.train``, and a peer's, ``dpsac.peers``) writes through one ``Recorder`` per run
-directory (``recorder.py``), and shares what lies beside it: the metric window (``window.py``), progress.csv's row
-(``progress.py``), the divergence check (``divergence.py``), the stop signals (``signals.py``) and the training
-episodes' seeds (``seeds.py``).
+directory (``recorder.py``; TensorBoard and W&B through ``trackers.py``), and shares what lies beside it: the
+metric window (``window.py``), progress.csv's row (``progress.py``), the divergence check (``divergence.py``), the
+stop signals (``signals.py``) and the training episodes' seeds (``seeds.py``).
 
 <out>/<env>/<algo>/seed_<k>/
   config.json                 resolved configuration, versions, hardware, git commit, command line

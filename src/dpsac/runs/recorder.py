@@ -61,7 +61,7 @@ class Recorder:
         clock: Clock | None = None,
         last_eval: float | None = None,
     ) -> None:
-        from dpsac.trackers import Trackers
+        from dpsac.runs.trackers import Trackers
 
         self.cfg, self.run_dir, self.sparse = cfg, run_dir, frozenset(sparse)
         self.first_update, self.population = first_update, population  # the step whose count first updates
