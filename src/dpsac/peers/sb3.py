@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import logging
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -30,6 +31,7 @@ from dpsac.config import Config, ConfigError
 from dpsac.envs import make_env
 from dpsac.evaluate import EVAL_COLUMNS, eval_row, eval_seed, run_episodes
 from dpsac.peers.sb3_model import checkpoint_arrays, policy_layers, restore, sb3_class, sb3_model
+from dpsac.policy import save_agent_policy
 from dpsac.runs import DivergenceError, Interrupted, deferred_signals, episode_seed
 from dpsac.runs.progress import speed
 from dpsac.runs.window import Window, add_means_to_window, window_means
@@ -153,7 +155,8 @@ class SB3Run:
                 raise Interrupted(self.signal, self.halted_at)
             step = self.step
             self._checkpoint(step)
-            self.record.policy(self.spaces, policy_layers(self.model), step)
+            layers = policy_layers(self.model)
+            self.record.policy(partial(save_agent_policy, cfg=self.cfg, spaces=self.spaces, params=layers, step=step))
             self.record.status("done", self.clock(step), self.last_eval)
         except DivergenceError:
             raise  # status.json already says "diverged", at the step it did

@@ -7,7 +7,7 @@ import dataclasses
 import json
 import math
 import time
-from collections.abc import Collection, Mapping, Sequence
+from collections.abc import Callable, Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -162,14 +162,14 @@ class Recorder:
             f"{self.run_dir / 'divergence.json'}, last good checkpoint kept"
         )
 
-    def policy(self, spaces: Any, params: Any, step: int) -> None:
-        """The final deterministic policy (policy.safetensors + policy.json), which ``load_policy`` reads."""
+    def policy(self, write: Callable[[Path], None]) -> None:
+        """The final deterministic policy (policy.safetensors + policy.json, which ``load_policy`` reads), as the
+        trainer's ``write(run_dir)`` writes it (``policy.save_agent_policy``, which asks the agents what the
+        algorithm's policy is); a write that fails is a ``WriteError``, as every other."""
         from safetensors import SafetensorError
 
-        from dpsac.policy import save_agent_policy
-
         try:
-            save_agent_policy(self.run_dir, self.cfg, spaces, params, step)
+            write(self.run_dir)
         except (OSError, SafetensorError) as e:  # safetensors reports a failed write as its own error
             if isinstance(e, WriteError):
                 raise

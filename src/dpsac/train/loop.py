@@ -7,6 +7,7 @@ import logging
 import sys
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -18,6 +19,7 @@ from dpsac.buffer import batch_spec, make_buffers
 from dpsac.config import Config
 from dpsac.envs import EnvFactory, EnvSource
 from dpsac.evaluate import EVAL_COLUMNS
+from dpsac.policy import save_agent_policy
 from dpsac.runs import DivergenceError, Interrupted
 from dpsac.runs.files import WriteError
 from dpsac.runs.progress import speed
@@ -60,7 +62,6 @@ class Trainer:
         source: EnvSource = cfg.env if env is None else env
         self.lanes = [Lane(c, d, source) for c, d in zip(cfgs, run_dirs, strict=True)]
         self.spaces = spaces = self.lanes[0].spaces
-        self.buffers = make_buffers(cfg, [c.seed for c in cfgs], spaces.obs_dim, spaces.act_dim)  # each seed's D
         self.stopped = False  # a callback asked to stop
         self.signal: int | None = None  # a SIGTERM or SIGINT to honour at the end of the current step
         self.agent = agent = make_agent(cfg, self.spaces)
@@ -69,10 +70,10 @@ class Trainer:
         self.act_key = jnp.stack([k[1] for k in keys])
         self.clock = runs.Clock()
         self.update_start = max(cfg.exploration_steps or 0, cfg.batch_size)
+        self.buffers = make_buffers(cfg, [c.seed for c in cfgs], spaces.obs_dim, spaces.act_dim)  # each seed's D
+        spec = batch_spec(cfg.batch_size, spaces.obs_dim, spaces.act_dim)
         self.step = Step(agent, cfg, len(self.lanes), self.buffers.gather)
-        batch = {
-            k: jax.ShapeDtypeStruct(*v) for k, v in batch_spec(cfg.batch_size, spaces.obs_dim, spaces.act_dim).items()
-        }
+        batch = {k: jax.ShapeDtypeStruct(*v) for k, v in spec.items()}
         metric_shapes = jax.eval_shape(agent.update, self.step.lane_of(self.state, 0), batch)[1]
         self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
         self.window = empty_window(self.metric_shapes, len(self.lanes))
@@ -199,7 +200,10 @@ class Trainer:
         policies = self.agent.policy_params(self.state)
         for i, lane in self._live():
             lane.record.flush()  # before "done": a write that fails ends the run as failed, not done
-            lane.record.policy(self.spaces, self.step.lane_of(policies, i), self.clock.step)
+            params = self.step.lane_of(policies, i)
+            lane.record.policy(
+                partial(save_agent_policy, cfg=lane.cfg, spaces=self.spaces, params=params, step=self.clock.step)
+            )
             lane.record.status("stopped" if self.stopped else "done", self.clock, lane.last_eval)
         diverged = [lane for lane in self.lanes if lane.diverged]
         if diverged:
