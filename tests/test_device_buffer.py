@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from dpsac import Config, train
-from dpsac.buffer import FIELDS, DeviceStore, ReplayBuffer
+from dpsac.buffer import FIELDS, DeviceBuffers, DeviceStore, HostBuffers, ReplayBuffer
 from dpsac.train import train_population
 
 from helpers import read_rows, without
@@ -56,6 +56,46 @@ def test_the_store_writes_the_slots_and_gathers_the_indices_the_host_buffer_does
             np.testing.assert_array_equal(np.asarray(batch[f][i]), expected[f])
         np.testing.assert_array_equal(store.lane_arrays(i, h.size)[f], h.state_arrays()[f])
     assert device[0].nbytes == 0  # the bookkeeping alone: no contents on the host
+
+
+def test_host_and_device_buffers_give_the_update_the_same_minibatches_through_one_interface() -> None:
+    """What the trainer sees of a population's buffers (add, draw, gather, state, load) is the same on both sides,
+    a seed that stops stepping (diverged) included, and a checkpoint of either loads into the other."""
+    import jax
+
+    host, device = HostBuffers([0, 1], 8, 3, 2), DeviceBuffers([0, 1], 8, 3, 2)
+    rng = np.random.default_rng(0)
+    for step in range(11):  # past the capacity; seed 1 stops stepping after step 8
+        transitions = {
+            i: {
+                "obs": rng.normal(size=3).astype(np.float32),
+                "act": rng.normal(size=2).astype(np.float32),
+                "rew": float(rng.normal()),
+                "next_obs": rng.normal(size=3).astype(np.float32),
+                "terminated": bool(rng.uniform() < 0.3),
+            }
+            for i in (0, 1)
+            if i == 0 or step <= 8
+        }
+        host.add(transitions)
+        device.add(transitions)
+    for updates in (1, 3):
+        got_host = jax.jit(host.gather)(host.draw(updates, 5))
+        got_device = jax.jit(device.gather)(device.draw(updates, 5))
+        for f in FIELDS:
+            assert got_host[f].shape[:2] == ((2, 5) if updates == 1 else (2, 3))
+            np.testing.assert_array_equal(np.asarray(got_host[f]), np.asarray(got_device[f]))
+    for i in (0, 1):
+        (h_arrays, h_meta), (d_arrays, d_meta) = host.state(i), device.state(i)
+        assert h_meta == d_meta
+        for f in FIELDS:
+            np.testing.assert_array_equal(h_arrays[f], d_arrays[f])
+    back = DeviceBuffers([0, 1], 8, 3, 2)
+    for i in (0, 1):
+        back.load(i, *host.state(i))
+    np.testing.assert_array_equal(
+        np.asarray(back.gather(back.draw(1, 4))["obs"]), np.asarray(host.gather(host.draw(1, 4))["obs"])
+    )
 
 
 @pytest.mark.slow  # 4 short runs, compile-bound: in CI's slow step, to keep the fast suite under 3 minutes
