@@ -7,6 +7,7 @@ import logging
 import sys
 import time
 from collections.abc import Callable, Sequence
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -14,17 +15,19 @@ import gymnasium as gym
 import numpy as np
 
 from dpsac import runs
-from dpsac.buffer import FIELDS
+from dpsac.buffer import batch_spec, make_buffers
 from dpsac.config import Config
 from dpsac.envs import EnvFactory, EnvSource
 from dpsac.evaluate import EVAL_COLUMNS
+from dpsac.policy import save_agent_policy
+from dpsac.runs import DivergenceError, Interrupted
 from dpsac.runs.files import WriteError
-from dpsac.train import checkpoints, health
+from dpsac.runs.progress import speed
+from dpsac.runs.window import empty_window, window_means
+from dpsac.train import resume_state
 from dpsac.train.evaluation import bias_columns, evaluate
-from dpsac.train.health import DivergenceError
 from dpsac.train.lanes import Lane, stack
-from dpsac.train.signals import Interrupted
-from dpsac.train.step import Step, buffer_on_device
+from dpsac.train.step import Step
 
 log = logging.getLogger("dpsac")
 
@@ -57,9 +60,8 @@ class Trainer:
         self.cfg, self.progress, self.callbacks = cfgs[0], progress, list(callbacks)
         cfg = self.cfg
         source: EnvSource = cfg.env if env is None else env
-        on_device = buffer_on_device(cfg)
-        self.lanes = [Lane(c, d, source, on_device) for c, d in zip(cfgs, run_dirs, strict=True)]
-        self.spaces = self.lanes[0].spaces
+        self.lanes = [Lane(c, d, source) for c, d in zip(cfgs, run_dirs, strict=True)]
+        self.spaces = spaces = self.lanes[0].spaces
         self.stopped = False  # a callback asked to stop
         self.signal: int | None = None  # a SIGTERM or SIGINT to honour at the end of the current step
         self.agent = agent = make_agent(cfg, self.spaces)
@@ -68,20 +70,17 @@ class Trainer:
         self.act_key = jnp.stack([k[1] for k in keys])
         self.clock = runs.Clock()
         self.update_start = max(cfg.exploration_steps or 0, cfg.batch_size)
-        self.step = Step(agent, cfg, len(self.lanes), on_device)
-        self.store = None
-        if on_device:
-            from dpsac.buffer import DeviceStore
-
-            self.store = DeviceStore(len(self.lanes), cfg.buffer_size, self.spaces.obs_dim, self.spaces.act_dim)
-        batch_spec = {k: jax.ShapeDtypeStruct(*v) for k, v in self.lanes[0].buffer.batch_spec(cfg.batch_size).items()}
-        metric_shapes = jax.eval_shape(agent.update, self.step.lane_of(self.state, 0), batch_spec)[1]
+        self.buffers = make_buffers(cfg, [c.seed for c in cfgs], spaces.obs_dim, spaces.act_dim)  # each seed's D
+        spec = batch_spec(cfg.batch_size, spaces.obs_dim, spaces.act_dim)
+        self.step = Step(agent, cfg, len(self.lanes), self.buffers.gather)
+        batch = {k: jax.ShapeDtypeStruct(*v) for k, v in spec.items()}
+        metric_shapes = jax.eval_shape(agent.update, self.step.lane_of(self.state, 0), batch)[1]
         self.metric_shapes = {k: v.shape for k, v in metric_shapes.items()}
-        self.window = health.empty_window(self.metric_shapes, len(self.lanes))
+        self.window = empty_window(self.metric_shapes, len(self.lanes))
 
-        self.carry: checkpoints.Carry | None = None  # the loop's, where a resume restores it
+        self.carry: resume_state.Carry | None = None  # the loop's, where a resume restores it
         if resume and (
-            restored := checkpoints.restore(self.lanes, self.state, self.store, self.step.lane_of, self.window)
+            restored := resume_state.restore(self.lanes, self.state, self.buffers, self.step.lane_of, self.window)
         ):
             self.state, self.act_key, self.clock, self.carry = (
                 restored.state,
@@ -90,14 +89,15 @@ class Trainer:
                 restored.carry,
             )
         population = [lane.cfg.seed for lane in self.lanes] if len(self.lanes) > 1 else None
-        eval_columns, progress_columns = self._eval_columns(), self._progress_columns()
+        eval_columns = self._eval_columns()
         for n, lane in enumerate(self.lanes):
             try:
                 lane.record = runs.Recorder(
                     lane.cfg,
                     lane.run_dir,
                     eval_columns,
-                    progress_columns,
+                    self.metric_shapes,
+                    sparse=agent.sparse_metrics,
                     first_update=self.update_start,  # the step that ends the warm-up updates too
                     population=population,
                     purge_step=self.clock.step if resume else None,
@@ -113,12 +113,6 @@ class Trainer:
         from dpsac import bias
 
         return EVAL_COLUMNS + (bias.columns(self.agent.k) if self.cfg.bias_episodes else [])
-
-    def _progress_columns(self) -> list[str]:
-        cols = ["step", "wall_time", "sps", "updates", "episodes", "train_return", "train_length"]
-        for k, shape in self.metric_shapes.items():
-            cols += [k] if shape == () else [f"{k}_{i + 1}" for i in range(shape[0])]
-        return cols
 
     def _live(self) -> list[tuple[int, Lane]]:
         """The seeds still training (not diverged), with their index in the stacked state."""
@@ -145,8 +139,8 @@ class Trainer:
                 acts = self._act(sampled)  # act: uniform in the warm-up, else the policy's
                 for i, lane in self._live():
                     lane.send(acts[i])  # step every seed's task (in parallel, with env_processes)...
-                for _, lane in self._live():
-                    lane.receive()  # ...store the transition, and reset where the episode ended
+                # ...observe, and reset where the episode ended; store each seed's transition in its D
+                self.buffers.add({i: lane.receive() for i, lane in self._live()})
                 clock.step += 1
                 learning = clock.step >= self.update_start
                 if learning and clock.compile_s is None:  # the first update compiles: timed apart
@@ -163,7 +157,7 @@ class Trainer:
                 updates += cfg.updates_per_step if sampled is not None else 0
                 if clock.step % cfg.log_every == 0 or clock.step == cfg.total_steps:
                     # speed over training time alone: evaluations, checkpoints and the compile are not in it
-                    sps = (clock.step - window_step) / max(clock.train_time - window_time, 1e-9)
+                    sps = speed(clock.step - window_step, clock.train_time - window_time)
                     self._log_progress(sps, updates)
                     bar.set_postfix_str(self._postfix(sps), refresh=False)
                     window_time, window_step, updates = clock.train_time, clock.step, 0
@@ -172,9 +166,9 @@ class Trainer:
                     bar.set_postfix_str(self._postfix(None), refresh=False)
                 halting = self.stopped or self.signal is not None  # a callback or a signal: checkpoint, then stop
                 if clock.step % cfg.checkpoint_every == 0 or clock.step == cfg.total_steps or halting:
-                    carry = checkpoints.Carry(sampled, self.window, updates, window_step, window_time)
-                    checkpoints.save(
-                        self._live(), self.state, self.act_key, self.store, clock, self.step.lane_of, carry
+                    carry = resume_state.Carry(sampled, self.window, updates, window_step, window_time)
+                    resume_state.save(
+                        self._live(), self.state, self.act_key, self.buffers, clock, self.step.lane_of, carry
                     )
                 if self.stopped:
                     log.info("stopped at step %d: a callback asked to", clock.step)
@@ -206,7 +200,10 @@ class Trainer:
         policies = self.agent.policy_params(self.state)
         for i, lane in self._live():
             lane.record.flush()  # before "done": a write that fails ends the run as failed, not done
-            lane.record.policy(self.spaces, self.step.lane_of(policies, i), self.clock.step)
+            params = self.step.lane_of(policies, i)
+            lane.record.policy(
+                partial(save_agent_policy, cfg=lane.cfg, spaces=self.spaces, params=params, step=self.clock.step)
+            )
             lane.record.status("stopped" if self.stopped else "done", self.clock, lane.last_eval)
         diverged = [lane for lane in self.lanes if lane.diverged]
         if diverged:
@@ -231,83 +228,49 @@ class Trainer:
         acts = np.asarray(sampled)
         live = self._live()
         if not np.all(np.isfinite(acts[[i for i, _ in live]])):
-            means = health.window_means(self.window, len(self.lanes))
+            means = window_means(self.window, len(self.lanes))
             for i, lane in live:
                 if not np.all(np.isfinite(acts[i])):
-                    self._diverge(lane, ["action", *health.non_finite(means[i], self.agent.sparse_metrics)], means[i])
+                    bad = ["action", *lane.record.non_finite(means[i])]
+                    self._diverge(lane, lane.record.diverged(self.clock, bad, means[i], lane.last_eval))
         return acts
 
     def _update(self, learning: bool) -> Any:
-        """The step's transitions into the DeviceStore (if any) and, once learning, the update and the next
-        actions sampled from the updated policy; None before learning."""
-        obs = stack([lane.obs for lane in self.lanes])
-        if self.store is None:
-            if not learning:
-                return None
-            batch = self._sample()
-            self.state, self.window, sampled, self.act_key = self.step.update_and_act(
-                self.state, batch, self.window, obs, self.act_key
-            )
-            return sampled
-        assert self.step.insert is not None and self.step.gather_update_and_act is not None
-        # a diverged seed no longer steps: its last transition is written again where it already is
-        new = {f: stack([np.asarray(lane.last[f], np.float32) for lane in self.lanes]) for f in FIELDS}
-        slots = np.array([lane.slot for lane in self.lanes], np.int32)
-        self.store.arrays = self.step.insert(self.store.arrays, new, slots)  # in place: the store is donated
+        """Once learning, the update on each seed's minibatch from its D and the next actions sampled from the
+        updated policy; None before learning."""
         if not learning:
             return None
-        self.state, self.window, sampled, self.act_key = self.step.gather_update_and_act(
-            self.state, self.store.arrays, self._sample_indices(), self.window, obs, self.act_key
+        obs = stack([lane.obs for lane in self.lanes])
+        drawn = self.buffers.draw(self.cfg.updates_per_step, self.cfg.batch_size)
+        self.state, self.window, sampled, self.act_key = self.step.update_and_act(
+            self.state, drawn, self.window, obs, self.act_key
         )
         return sampled
 
-    def _sample_indices(self) -> np.ndarray:
-        """Each seed's minibatch slots [S, B] ([S, U, B] with U updates per step), drawn as ``_sample`` draws."""
-        u, b = self.cfg.updates_per_step, self.cfg.batch_size
-        per_lane = [np.stack([lane.buffer.sample_indices(b) for _ in range(u)]) for lane in self.lanes]
-        return np.stack([p[0] if u == 1 else p for p in per_lane])
-
-    def _sample(self) -> dict[str, np.ndarray]:
-        """Each seed's minibatch, stacked [S, B, ...]; with U updates per step, U of them [S, U, B, ...]."""
-        u, b = self.cfg.updates_per_step, self.cfg.batch_size
-        per_lane = []
-        for lane in self.lanes:
-            draws = [lane.buffer.sample(b) for _ in range(u)]  # in the order U separate updates draw them
-            per_lane.append(draws[0] if u == 1 else {k: np.stack([d[k] for d in draws]) for k in draws[0]})
-        return {k: stack([p[k] for p in per_lane]) for k in per_lane[0]}
-
     # --- what each event writes, through the lanes' recorders
 
-    def _log_progress(self, sps: float, updates: int) -> None:
-        means = health.window_means(self.window, len(self.lanes)) if updates else [{} for _ in self.lanes]
-        self.window = health.empty_window(self.metric_shapes, len(self.lanes))
+    def _log_progress(self, sps: float | None, updates: int) -> None:
+        means = window_means(self.window, len(self.lanes)) if updates else [{} for _ in self.lanes]
+        self.window = empty_window(self.metric_shapes, len(self.lanes))
         for i, lane in self._live():
-            metrics = means[i]
-            returns, lengths = lane.window_returns, lane.window_lengths
-            row: dict[str, Any] = {
-                "step": self.clock.step,
-                "wall_time": round(self.clock.train_time, 3),
-                "sps": round(sps, 2),
-                "updates": updates,
-                "episodes": lane.episode,
-                "train_return": float(np.mean(returns)) if returns else "",
-                "train_length": float(np.mean(lengths)) if lengths else "",
-                **metrics,
-            }
+            diverged = lane.record.progress(
+                self.clock,
+                sps,
+                updates,
+                lane.episode,
+                lane.window_returns,
+                lane.window_lengths,
+                means[i],
+                lane.last_eval,
+            )
             lane.window_returns, lane.window_lengths = [], []
-            bad = health.non_finite(metrics, self.agent.sparse_metrics)
-            if bad:
-                self._diverge(lane, bad, metrics)
-            else:
-                lane.record.progress(row)
+            if diverged is not None:
+                self._diverge(lane, diverged)
 
-    def _diverge(self, lane: Lane, bad: list[str], metrics: dict[str, float]) -> None:
-        """Stop a seed whose ``bad`` figures became non-finite: its ``divergence.json`` and status say so and its
-        last good checkpoint is kept; the other seeds of a population go on, and the run ends with
-        DivergenceError once they are done."""
-        lane.diverged = True
-        lane.divergence = lane.record.divergence(self.clock.step, bad, metrics)
-        lane.record.status("diverged", self.clock, lane.last_eval)
+    def _diverge(self, lane: Lane, divergence: str) -> None:
+        """Stop a seed whose figures became non-finite (its recorder has said so, ``divergence``): the other seeds
+        of a population go on, and the run ends with DivergenceError once they are done."""
+        lane.diverged, lane.divergence = True, divergence
         if len(self.lanes) > 1:  # the others go on; a run alone says it once, in the DivergenceError
             log.error("seed %d: %s", lane.cfg.seed, lane.divergence)
 
