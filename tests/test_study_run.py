@@ -107,12 +107,18 @@ def test_a_plan_changed_after_the_first_run_is_refused_even_committed(
     assert code_commit(loaded, repo) == _git(repo, "rev-parse", "HEAD").strip()  # the commit that fixed the plan
     (tmp_path / "root").mkdir()
     first = first_run(tmp_path / "root", loaded, code_commit(loaded, repo))  # as the first run records it
+    _git(repo, "add", "study/started.json")
+    _git(repo, "commit", "-q", "-m", "the first run's record, as the records' commits carry it")
     plan.write_text(plan.read_text().replace("budget = 300", "budget = 400"))
     _git(repo, "commit", "-q", "-am", "a changed plan")
-    assert main(["study", "run", str(plan)]) == 2
-    err = capsys.readouterr().err
-    assert f"the plan file changed since the study's first run ({first['started']};" in err
-    assert "a changed plan is a new study" in err
+    for root in (tmp_path / "root", tmp_path / "a-new-machine"):  # the record is the repository's, not the root's
+        if root.name != "root":
+            plan.write_text(plan.read_text().replace(str(tmp_path / "root"), str(root)))
+            _git(repo, "commit", "-q", "-am", "the plan on another root")
+        assert main(["study", "run", str(plan)]) == 2
+        err = capsys.readouterr().err
+        assert f"the plan file changed since the study's first run ({first['started']};" in err
+        assert "a changed plan is a new study" in err
 
 
 def test_a_root_inside_the_work_tree_is_refused(repo: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -3,7 +3,8 @@ the work tree, by the sweep of that clone (restartable: rerun to go on), each fi
 under the plan's records folder as it finishes, and every start and stop in the plan's log.
 
 It refuses to start unless the plan file and its page are committed and unchanged, and once a study has started
-its plan may not change: the root's study.json holds what the first run started from.
+its plan may not change: started.json beside the plan, committed with the records, holds what the first run
+started from.
 """
 
 from __future__ import annotations
@@ -80,15 +81,24 @@ def _sha256(path: Path) -> str:
     return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
+def started_of(plan: StudyPlan) -> Path:
+    """Where what the study's first run started from is kept: beside the plan, committed with the records, so
+    that a new machine knows it too."""
+    return plan.path.with_name("started.json")
+
+
 def first_run(root: Path, plan: StudyPlan, commit: str, write: bool = True) -> dict[str, Any]:
-    """What the study's first run started from (root/study.json, written then unless ``write`` is False);
-    ConfigError where the plan, its page or its commit has changed since."""
+    """What the study's first run started from (started.json beside the plan, written then unless ``write`` is
+    False; a root's study.json, where an earlier version kept it, is taken over); ConfigError where the plan, its
+    page or its commit has changed since."""
     now = {"plan_sha256": _sha256(plan.path), "page_sha256": _sha256(page_of(plan)), "commit": commit}
-    path = root / "study.json"
+    path = started_of(plan)
+    if not path.exists() and (root / "study.json").exists():
+        path = root / "study.json"
     if not path.exists():
-        record = {**now, "plan": str(plan.path), "started": _utc()}
+        record = {**now, "plan": plan.path.name, "started": _utc()}
         if write:
-            runs.atomic_write_json(path, record)
+            runs.atomic_write_json(started_of(plan), record)
         return record
     try:
         record = json.loads(path.read_text())
@@ -103,6 +113,8 @@ def first_run(root: Path, plan: StudyPlan, commit: str, write: bool = True) -> d
                 f"the {what} changed since the study's first run ({record.get('started', '?')}; {path}): a changed "
                 "plan is a new study, with a root and records of its own"
             )
+    if write and path != started_of(plan):
+        runs.atomic_write_json(started_of(plan), record)
     return record
 
 
@@ -187,6 +199,7 @@ class Study:
         self.records = self.repo / self.plan.records
         self.diverged = self.records.parent / "diverged"
         self.log = log_of(self.plan).resolve()
+        self.started = started_of(self.plan).resolve()
         self._lock = threading.Lock()
 
     def names(self) -> list[str]:
@@ -221,7 +234,7 @@ class Study:
             if self.runs.is_dir():
                 keep_runs(self.runs, self.records)
                 keep_diverged(self.runs, self.diverged)
-            paths = [p for p in (self.records, self.diverged, self.log) if p.exists()]
+            paths = [p for p in (self.records, self.diverged, self.log, self.started) if p.exists()]
             rels = [p.relative_to(self.repo).as_posix() for p in paths]
             if not rels or not git(self.repo, "status", "--porcelain", "--", *rels).stdout.strip():
                 return
