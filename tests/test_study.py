@@ -171,10 +171,12 @@ def test_report_gives_the_100k_studys_verdicts_to_the_digit_from_its_records(
     assert "Walker2d-v5: DP-SAC behind" not in page and "Walker2d-v5: SAC ahead (-214 [-395, -29])" in page
 
 
-def test_report_refuses_to_judge_before_every_run_is_done(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["study", "report", str(PLANS["1m"]), "--no-figures"]) == 2
+def test_report_refuses_to_judge_before_every_run_is_done(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    # a plan of its own: the 1M study's records grow while it runs, and this must hold at any stage of it
+    assert main(["study", "report", str(_repo(tmp_path)), "--no-figures"]) == 2
     err = capsys.readouterr().err.strip()
-    assert "0 of 10 planned runs are done" in err and "--interim" in err and "\n" not in err
+    assert "0 of 4 planned runs are done (Pendulum-v1/sac/seed_0 is not)" in err and "--interim" in err
+    assert "\n" not in err
 
 
 def test_an_interim_report_says_so_on_every_page_it_writes(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
