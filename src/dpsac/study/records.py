@@ -43,6 +43,18 @@ def keep_runs(src: Path, dest: Path) -> list[str]:
     return kept
 
 
+def diverged_dir(records: Path) -> Path:
+    """Where `dpsac study run` keeps the records of the runs the trainer stopped as diverged: beside ``records``."""
+    return records.parent / "diverged"
+
+
+def committed(records: Path, name: str) -> bool:
+    """Whether run ``name`` has its finished records committed: done, or diverged (kept apart); ConfigError for a
+    damaged status.json."""
+    states = [(read_status(d / name / "status.json") or {}).get("state") for d in (records, diverged_dir(records))]
+    return "done" in states or "diverged" in states
+
+
 def status_of(run: Path) -> dict[str, Any]:
     """A run's status.json ({} where it has none, or a damaged one: a run being written is read again later)."""
     try:

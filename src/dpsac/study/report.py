@@ -7,17 +7,20 @@ for an interim look, which every page it writes then says."""
 from __future__ import annotations
 
 import json
-import math
 import os
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from dpsac import runs
 from dpsac.config import Config, ConfigError
+from dpsac.report.compare import signed_interval
 from dpsac.report.history import fresh_starts, stops
-from dpsac.report.load import RunData, load_runs, read_status
-from dpsac.report.stats import display
+from dpsac.report.load import RunData, load_runs
+from dpsac.report.stats import Stat, display
 from dpsac.study.plan import Score, StudyPlan
+from dpsac.study.records import committed, diverged_dir
 from dpsac.study.scores import score_of, verdicts
 
 # in an existing results page, this line and all after it are the user's, kept as they are
@@ -37,18 +40,10 @@ def readme_markers(plan: StudyPlan) -> tuple[str, str]:
     return f"<!-- {name}: dpsac study report --readme writes from here -->", "<!-- to here -->"
 
 
-def _diverged_dir(records: Path) -> Path:
-    return records.parent / "diverged"  # where `dpsac study run` keeps the runs the trainer stopped as diverged
-
-
 def _records_done(plan: StudyPlan, records: Path) -> tuple[int, list[str]]:
     """How many planned runs have finished (or diverged) records, and the names of those that have none yet."""
-    missing = []
-    for cfg in plan.configs():
-        name = runs.run_dir_for(".", cfg).as_posix()
-        states = [(read_status(d / name / "status.json") or {}).get("state") for d in (records, _diverged_dir(records))]
-        if "done" not in states and "diverged" not in states:
-            missing.append(name)
+    names = [runs.run_dir_for(".", cfg).as_posix() for cfg in plan.configs()]
+    missing = [name for name in names if not committed(records, name)]
     return plan.runs - len(missing), missing
 
 
@@ -72,15 +67,17 @@ def _options(plan: StudyPlan, figures: bool) -> Any:
     )
 
 
+def _ms(s: dict[str, Any]) -> str:
+    """A Stat as summary.json holds it: "mean ± S.D. (n)", the S.D. left out where there is none (one seed)."""
+    return f"{s['mean']:.0f}" + ("" if s["sd"] is None else f" ± {s['sd']:.0f}") + f" ({s['n']})"
+
+
 def _stat(c: dict[str, Any], side: str) -> str:
-    s = c[f"{side}_stat"]
-    sd = "" if s["sd"] is None or (isinstance(s["sd"], float) and math.isnan(s["sd"])) else f" ± {s['sd']:.0f}"
-    return f"{s['mean']:.0f}{sd} ({s['n']})"
+    return _ms(c[f"{side}_stat"])
 
 
 def _interval(c: dict[str, Any]) -> str:
-    d = c["mean_difference"]
-    return f"{d['point']:+.0f} [{d['low']:+.0f}, {d['high']:+.0f}]"
+    return signed_interval(c["mean_difference"])
 
 
 def _score_table(plan: StudyPlan, scored: dict[str, dict[str, Any]], score: Score) -> list[str]:
@@ -121,8 +118,7 @@ def _story(plan: StudyPlan, all_runs: list[RunData]) -> list[str]:
                     and r.label == label
                     and (x := score_of(r, Score("at", step), plan.budget)) is not None
                 ]
-                sd = f" ± {_sd(xs):.0f}" if len(xs) > 1 else ""
-                cells.append(f"{sum(xs) / len(xs):.0f}{sd} ({len(xs)})" if xs else "-")
+                cells.append(_ms(Stat.of(np.array(xs)).to_dict()) if xs else "-")
             lines.append(f"| {env} | {display(label)} | " + " | ".join(cells) + " |")
     return [
         "The curve's story, deciding nothing: each label's evaluation return at these steps, mean ± S.D. (seeds):",
@@ -132,16 +128,11 @@ def _story(plan: StudyPlan, all_runs: list[RunData]) -> list[str]:
     ]
 
 
-def _sd(xs: list[float]) -> float:
-    m = sum(xs) / len(xs)
-    return math.sqrt(sum((x - m) ** 2 for x in xs) / (len(xs) - 1))
-
-
 def _history(plan: StudyPlan, records: Path, all_runs: list[RunData]) -> list[str]:
     """The runs stopped and resumed from a checkpoint, and those started again from step 0 (the plan's rules)."""
     resumed, again = [], []
     for run in sorted(all_runs, key=lambda r: (r.env, r.label, r.seed)):
-        base = records if run.path.is_relative_to(records) else _diverged_dir(records)
+        base = records if run.path.is_relative_to(records) else diverged_dir(records)
         name = run.path.relative_to(base).as_posix()
         config = runs.read_json(run.path / "config.json")
         every = int(config.get("config", {}).get("checkpoint_every") or Config().checkpoint_every)
@@ -251,7 +242,7 @@ def study_report(
     if readme is not None:
         _markers_in(readme, plan)  # before anything is computed
     summary = make_report(records, out, _options(plan, figures))
-    diverged = _diverged_dir(records)
+    diverged = diverged_dir(records)
     all_runs = load_runs(records) + (load_runs(diverged) if diverged.is_dir() and any(diverged.iterdir()) else [])
     primary = verdicts(plan, all_runs, plan.primary)
     over = across(plan, summary)

@@ -28,7 +28,16 @@ from dpsac import runs
 from dpsac.config import Config, ConfigError
 from dpsac.runs.provenance import cpu_fields
 from dpsac.study.plan import StudyPlan
-from dpsac.study.records import diverged_runs, keep_diverged, keep_runs, put_back, state, status_of
+from dpsac.study.records import (
+    committed,
+    diverged_dir,
+    diverged_runs,
+    keep_diverged,
+    keep_runs,
+    put_back,
+    state,
+    status_of,
+)
 from dpsac.sweep.records import run_lock
 
 RECORDS_EVERY_S = 300.0  # how often finished runs' records are committed while the sweep trains
@@ -197,7 +206,7 @@ class Study:
         self.repo = self.repo.resolve()  # the plan's paths are as the user gave them, from wherever they are
         self.runs = self.root / "runs"
         self.records = self.repo / self.plan.records
-        self.diverged = self.records.parent / "diverged"
+        self.diverged = diverged_dir(self.records)
         self.log = log_of(self.plan).resolve()
         self.started = started_of(self.plan).resolve()
         self._lock = threading.Lock()
@@ -206,10 +215,8 @@ class Study:
         return [runs.run_dir_for(".", cfg).as_posix() for cfg in self.plan.configs()]
 
     def done(self) -> int:
-        return sum(
-            state(self.records / n) in ("done", "diverged") or state(self.diverged / n) == "diverged"
-            for n in self.names()
-        )
+        """How many planned runs have their finished records committed (a damaged one counts as not yet)."""
+        return sum(_committed(self.records, n) for n in self.names())
 
     def where(self) -> str:
         """Each unfinished run that has started, with its step, in a few words."""
@@ -343,6 +350,13 @@ def run(
         )
     study.keep()
     return 0 if rc == 0 else (128 - rc if rc < 0 else rc)
+
+
+def _committed(records: Path, name: str) -> bool:
+    try:
+        return committed(records, name)
+    except ConfigError:  # a record being written, or damaged: the report, which judges it, says which
+        return False
 
 
 def _cpu_kind(exe: str, env: dict[str, str]) -> str:
