@@ -9,6 +9,9 @@ import gymnasium as gym
 import numpy as np
 
 from dpsac.episodes import play
+from dpsac.runs.seeds import eval_seed
+
+__all__ = ["EVAL_COLUMNS", "eval_row", "eval_seed", "run_episodes"]  # eval_seed: imported from here too
 
 # eval.csv, one row per evaluation: dpsac's runs and Stable-Baselines3's (dpsac.peers.sb3) write the same rows
 EVAL_COLUMNS = ["step", "return_mean", "return_std", "returns", "lengths", "wall_time"]
@@ -24,15 +27,6 @@ def eval_row(step: int, returns: list[float], lengths: list[int], wall_time: flo
         "lengths": lengths,
         "wall_time": round(wall_time, 3),
     }
-
-
-def eval_seed(seed: int) -> int:
-    """The evaluation environment's seed: derived from the run's seed, apart from the training stream.
-
-    Every evaluation starts from it, so all evaluations of a run see the same initial states
-    (common random numbers: differences between evaluations come from the policy alone).
-    """
-    return int(np.random.SeedSequence([seed, 0xE7A1]).generate_state(1)[0])
 
 
 def run_episodes(

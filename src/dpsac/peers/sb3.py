@@ -29,11 +29,11 @@ import numpy as np
 from dpsac import runs
 from dpsac.config import Config, ConfigError
 from dpsac.envs import make_env
-from dpsac.evaluate import EVAL_COLUMNS, eval_row, eval_seed, run_episodes
+from dpsac.evaluate import EVAL_COLUMNS, eval_row, run_episodes
 from dpsac.peers.sb3_model import checkpoint_arrays, policy_layers, restore, sb3_class, sb3_model
 from dpsac.policy import save_agent_policy
-from dpsac.runs import DivergenceError, Interrupted, deferred_signals, episode_seed
-from dpsac.runs.progress import speed
+from dpsac.runs import DivergenceError, Interrupted, deferred_signals, episode_seed, eval_seed
+from dpsac.runs.progress import WindowSummary, speed
 from dpsac.runs.window import Window, add_means_to_window, window_means
 
 log = logging.getLogger("dpsac")
@@ -228,16 +228,15 @@ class SB3Run:
         if step == self.start or (step % self.cfg.log_every != 0 and step != self.cfg.total_steps):
             return
         clock = self.clock(step)
-        self.divergence = self.record.progress(
-            clock,
-            speed(step - self.window_step, clock.train_time - self.window_time),
-            self.updates,
-            self.model._episode_num,
-            self.returns,
-            self.lengths,
-            window_means(self.window, 1)[0],
-            self.last_eval,
+        window = WindowSummary(
+            sps=speed(step - self.window_step, clock.train_time - self.window_time),
+            updates=self.updates,
+            episodes=self.model._episode_num,
+            returns=self.returns,
+            lengths=self.lengths,
+            metrics=window_means(self.window, 1)[0],
         )
+        self.divergence = self.record.progress(clock, window, self.last_eval)
         if self.divergence is None:  # as dpsac's runs: a diverged run writes no row, and stops
             self._open_window(step, clock.train_time)
 

@@ -44,7 +44,7 @@ from dpsac.runs.run_dir import (
     prepare_run_dir,
     run_dir_for,
 )
-from dpsac.runs.seeds import episode_seed
+from dpsac.runs.seeds import episode_seed, eval_seed
 from dpsac.runs.signals import Interrupted, deferred_signals
 
 __all__ = [
@@ -68,6 +68,7 @@ __all__ = [
     "config_differences",
     "deferred_signals",
     "episode_seed",
+    "eval_seed",
     "find_checkpoint",
     "flatten_named",
     "git_commit",

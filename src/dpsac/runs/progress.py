@@ -3,6 +3,7 @@ last row, the training episodes that ended in it, and the means of its update me
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Mapping, Sequence
 from typing import Any
 
@@ -26,24 +27,27 @@ def speed(steps: int, seconds: float) -> float | None:
     return steps / seconds if seconds > 0 else None
 
 
-def progress_row(
-    step: int,
-    train_time: float,
-    sps: float | None,
-    updates: int,
-    episodes: int,
-    returns: Sequence[float],
-    lengths: Sequence[int],
-    metrics: Mapping[str, float],
-) -> dict[str, Any]:
-    """One row: ``episodes`` started so far, and the ``returns`` and ``lengths`` of those that ended in the window."""
+@dataclasses.dataclass(frozen=True)
+class WindowSummary:
+    """What one seed's window since the last progress row comes to."""
+
+    sps: float | None  # environment steps a second of training time over the window (``speed``)
+    updates: int  # gradient updates in the window
+    episodes: int  # training episodes started so far
+    returns: Sequence[float]  # of the training episodes that ended in the window
+    lengths: Sequence[int]
+    metrics: Mapping[str, float]  # the update metrics' means over the window, in progress.csv's columns
+
+
+def progress_row(step: int, train_time: float, w: WindowSummary) -> dict[str, Any]:
+    """One row: where training stands (``step``, ``train_time``) and what its window came to."""
     return {
         "step": step,
         "wall_time": round(train_time, 3),
-        "sps": "" if sps is None else round(sps, 2),
-        "updates": updates,
-        "episodes": episodes,
-        "train_return": float(np.mean(returns)) if returns else "",
-        "train_length": float(np.mean(lengths)) if lengths else "",
-        **metrics,
+        "sps": "" if w.sps is None else round(w.sps, 2),
+        "updates": w.updates,
+        "episodes": w.episodes,
+        "train_return": float(np.mean(w.returns)) if w.returns else "",
+        "train_length": float(np.mean(w.lengths)) if w.lengths else "",
+        **w.metrics,
     }

@@ -17,7 +17,7 @@ from dpsac.config import Config
 from dpsac.runs.checkpoints import save_checkpoint
 from dpsac.runs.divergence import non_finite
 from dpsac.runs.files import CSVLog, WriteError, atomic_write_json, overwrite_in_place, write_error
-from dpsac.runs.progress import progress_columns, progress_row
+from dpsac.runs.progress import WindowSummary, progress_columns, progress_row
 
 # Written as a run ends on an error, and never raising: the error that ended the run is the one to report.
 LAST_WORDS = frozenset({"failed", "interrupted"})
@@ -109,24 +109,14 @@ class Recorder:
             with contextlib.suppress(OSError):
                 overwrite_in_place(path, (json.dumps(record, indent=2) + "\n").encode())
 
-    def progress(
-        self,
-        clock: Clock,
-        sps: float | None,
-        updates: int,
-        episodes: int,
-        returns: Sequence[float],
-        lengths: Sequence[int],
-        metrics: dict[str, float],
-        last_eval: float | None,
-    ) -> str | None:
+    def progress(self, clock: Clock, window: WindowSummary, last_eval: float | None) -> str | None:
         """progress.csv's row of the window that ends at ``clock``, its finite numbers also sent to the trackers as
-        train/<column>; where one of its ``metrics`` became non-finite the row is not written: the run diverged
+        train/<column>; where one of the window's metrics became non-finite the row is not written: the run diverged
         (``diverged``), and the message it stops with is returned."""
-        bad = self.non_finite(metrics)
+        bad = self.non_finite(window.metrics)
         if bad:
-            return self.diverged(clock, bad, metrics, last_eval)
-        row = progress_row(clock.step, clock.train_time, sps, updates, episodes, returns, lengths, metrics)
+            return self.diverged(clock, bad, dict(window.metrics), last_eval)
+        row = progress_row(clock.step, clock.train_time, window)
         self.progress_log.append(row)
         for k, v in row.items():
             if k != "step" and isinstance(v, int | float) and math.isfinite(v):

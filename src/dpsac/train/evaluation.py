@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from dpsac.config import Config
-from dpsac.evaluate import eval_row, eval_seed, run_episodes
+from dpsac.evaluate import eval_row, run_episodes
+from dpsac.runs import eval_seed
 from dpsac.train.lanes import Lane
 from dpsac.train.step import Step
 

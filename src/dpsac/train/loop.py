@@ -22,7 +22,7 @@ from dpsac.evaluate import EVAL_COLUMNS
 from dpsac.policy import save_agent_policy
 from dpsac.runs import DivergenceError, Interrupted
 from dpsac.runs.files import WriteError
-from dpsac.runs.progress import speed
+from dpsac.runs.progress import WindowSummary, speed
 from dpsac.runs.window import empty_window, window_means
 from dpsac.train import resume_state
 from dpsac.train.evaluation import bias_columns, evaluate
@@ -253,16 +253,8 @@ class Trainer:
         means = window_means(self.window, len(self.lanes)) if updates else [{} for _ in self.lanes]
         self.window = empty_window(self.metric_shapes, len(self.lanes))
         for i, lane in self._live():
-            diverged = lane.record.progress(
-                self.clock,
-                sps,
-                updates,
-                lane.episode,
-                lane.window_returns,
-                lane.window_lengths,
-                means[i],
-                lane.last_eval,
-            )
+            window = WindowSummary(sps, updates, lane.episode, lane.window_returns, lane.window_lengths, means[i])
+            diverged = lane.record.progress(self.clock, window, lane.last_eval)
             lane.window_returns, lane.window_lengths = [], []
             if diverged is not None:
                 self._diverge(lane, diverged)
