@@ -20,7 +20,7 @@ import gymnasium as gym
 from dpsac import device as devices
 from dpsac import env_state, runs
 from dpsac.config import Config, ConfigError
-from dpsac.envs import EnvFactory, check_spaces, make_env
+from dpsac.envs import EnvFactory, Spaces, check_spaces, make_env
 from dpsac.runs import deferred_signals
 from dpsac.train.loop import EvalCallback, Trainer
 from dpsac.train.task_process import check_sendable
@@ -130,14 +130,7 @@ def train_population(
         Interrupted: as in ``train``; every seed checkpoints.
     """
     seeds = list(seeds)
-    if not seeds or len(set(seeds)) != len(seeds):
-        raise ConfigError(f"seeds={seeds} is invalid: give one or more distinct seeds")
-    if cfg.env_processes and env is not None:
-        check_sendable(env)
-    if isinstance(env, gym.Env) and len(seeds) > 1:
-        raise ConfigError(
-            f"env={env!r} is invalid for {len(seeds)} seeds: one instance cannot serve several; pass a factory"
-        )
+    _check_population(cfg, seeds, env)
     from dpsac.agents import resolve  # here, not above: dpsac.report imports this package and never the agents
 
     cfgs = [resolve(dataclasses.replace(cfg, seed=s)) for s in seeds]
@@ -158,32 +151,26 @@ def train_population(
     dev = devices.select_device(cfgs[0].device)
     with contextlib.suppress(Exception):  # a cache is an optimisation: never fail a run over it
         devices.enable_compilation_cache()
-    if env is None or not isinstance(env, gym.Env):
-        probe, spaces = make_env(cfg.env if env is None else env)  # check the task before anything is written
-        unsavable = env_state.unsavable(probe)
-        probe.close()
-    else:
-        spaces, unsavable = check_spaces(cfg.env, env), env_state.unsavable(env)
+    spaces, unsavable = _probe(cfg, env)
     if peer is not None:
         unsavable = peer.unsavable
     if unsavable is not None and not any(resuming):
         log.warning("a resume of this run starts a fresh episode where it stopped: %s", unsavable)
     resume_kind = {"resume": "exact"} if unsavable is None else {"resume": "fresh-episode", "resume_why": unsavable}
     target_entropy = -spaces.act_dim if cfg.target_entropy is None else cfg.target_entropy
+    shared: dict[str, Any] = {
+        "spaces": spaces.to_dict(),
+        "device": str(dev),
+        **resume_kind,  # whether a resume goes on with the interrupted episode (docs/reliability.md)
+    }
+    if len(seeds) > 1:
+        shared["population"] = seeds  # trained together, in one process
     for c, run_dir, resumed in zip(cfgs, run_dirs, resuming, strict=True):
         if overwrite:
             runs.clear_run_dir(run_dir)
         run_dir.mkdir(parents=True, exist_ok=True)
         if not resumed:
-            derived: dict[str, Any] = {
-                "target_entropy": target_entropy,
-                "polyak": c.polyak,
-                "spaces": spaces.to_dict(),
-                "device": str(dev),
-                **resume_kind,  # whether a resume goes on with the interrupted episode (docs/reliability.md)
-            }
-            if len(seeds) > 1:
-                derived["population"] = seeds  # trained together, in one process
+            derived = {"target_entropy": target_entropy, "polyak": c.polyak, **shared}
             runs.atomic_write_json(run_dir / "config.json", runs.provenance(c, derived))
     if peer is not None:
         for c, run_dir, resumed in zip(cfgs, run_dirs, resuming, strict=True):
@@ -196,3 +183,25 @@ def train_population(
         with deferred_signals(trainer):
             trainer.run()
     return run_dirs
+
+
+def _check_population(cfg: Config, seeds: list[int], env: EnvFactory | gym.Env | None) -> None:
+    """ConfigError for seeds that are not one or more distinct ones, or an env that cannot serve them."""
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"seeds={seeds} is invalid: give one or more distinct seeds")
+    if cfg.env_processes and env is not None:
+        check_sendable(env)
+    if isinstance(env, gym.Env) and len(seeds) > 1:
+        raise ConfigError(
+            f"env={env!r} is invalid for {len(seeds)} seeds: one instance cannot serve several; pass a factory"
+        )
+
+
+def _probe(cfg: Config, env: EnvFactory | gym.Env | None) -> tuple[Spaces, str | None]:
+    """The task's spaces, checked before anything is written, and why its state cannot be saved (None: it can)."""
+    if env is None or not isinstance(env, gym.Env):
+        probe, spaces = make_env(cfg.env if env is None else env)
+        unsavable = env_state.unsavable(probe)
+        probe.close()
+        return spaces, unsavable
+    return check_spaces(cfg.env, env), env_state.unsavable(env)
