@@ -403,3 +403,28 @@ def test_a_sweep_status_with_a_damaged_manifest_lists_the_runs_on_disk(
     assert main(["sweep", "--status", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "Hopper-v5/sac/seed_0" in out and "1 runs: 1 done" in out, out
+
+
+@pytest.mark.parametrize(
+    ("status", "piece"),
+    [
+        ('{"state": "running", "step": "abc"}', "its step is a string, not an integer"),
+        ('{"state": "done", "step": 5, "total_steps": "x"}', "its total_steps is a string, not an integer"),
+        ('{"state": "done", "step": 5, "last_eval": "x"}', "its last_eval is a string, not a number"),
+        ('{"state": "done", "st', "not JSON"),
+        ("[1, 2]", "it is a list, not an object"),
+    ],
+)
+def test_a_sweep_status_with_a_damaged_status_json_names_it_on_the_runs_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], status: str, piece: str
+) -> None:
+    """A damaged status.json is no run's state: the run is listed as not done, with one line naming the damage,
+    and a rerun of the sweep trains it (its training writes status.json anew)."""
+    run = tmp_path / "Hopper-v5" / "sac" / "seed_0"
+    run.mkdir(parents=True)
+    (run / "status.json").write_text(status)
+    assert main(["sweep", "--status", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    line = next(ln for ln in out.splitlines() if ln.startswith("Hopper-v5/sac/seed_0"))
+    assert " pending " in line and f"{run / 'status.json'} is damaged: {piece}" in line, out
+    assert "Traceback" not in out

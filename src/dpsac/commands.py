@@ -36,14 +36,21 @@ def cmd_train(ns: argparse.Namespace, cfg: Config) -> int:
     except (CheckpointWriteError, WriteError) as e:  # a full disk, say: the run is resumable once there is room
         print(f"dpsac: {e}", file=sys.stderr)
         return 1
-    except Interrupted as e:
-        print(f"dpsac: {e}", file=sys.stderr)
-        return 128 + e.signum
-    except KeyboardInterrupt:
-        print("dpsac: interrupted; continue the run with the same command and --resume", file=sys.stderr)
-        return 130
+    except (Interrupted, KeyboardInterrupt) as e:
+        return _stopped(e, "; continue the run with the same command and --resume")
     print("\n".join(map(str, run_dirs)))
     return 0
+
+
+def _stopped(e: BaseException, then: str = "") -> int:
+    """A command stopped by a signal (exit status 128 + its number, said by the ``Interrupted``) or Ctrl-C (130)."""
+    from dpsac.runs import Interrupted
+
+    if isinstance(e, Interrupted):
+        print(f"dpsac: {e}", file=sys.stderr)
+        return 128 + e.signum
+    print(f"dpsac: interrupted{then}", file=sys.stderr)
+    return 130
 
 
 def cmd_eval(ns: argparse.Namespace) -> int:
@@ -216,12 +223,8 @@ def cmd_reproduce(ns: argparse.Namespace) -> int:
         verdict = reproduce.reproduce(
             record, until, threads=ns.threads, device=ns.device, keep=ns.keep, progress=not ns.no_progress
         )
-    except Interrupted as e:
-        print(f"dpsac: {e}", file=sys.stderr)
-        return 128 + e.signum
-    except KeyboardInterrupt:
-        print("dpsac: interrupted", file=sys.stderr)
-        return 130
+    except (Interrupted, KeyboardInterrupt) as e:
+        return _stopped(e)
     print("\n".join(verdict.lines))
     return 0 if verdict.identical else 1
 

@@ -20,10 +20,11 @@ from dpsac.agents import validate
 from dpsac.config import Config, ConfigError, Device
 from dpsac.envs import task_from_file
 from dpsac.report.history import stops
-from dpsac.report.load import NUMERIC_PACKAGES, damaged, read_config
+from dpsac.report.load import NUMERIC_PACKAGES, read_config
 from dpsac.report.same import CLOCKS, _rows
 from dpsac.runs.provenance import cpu_isa, versions
 from dpsac.runs.provenance import lock as installed_lock
+from dpsac.runs.reading import damaged
 from dpsac.runs.run_dir import run_dir_for
 
 # the order the loop writes them at one step (it logs, then evaluates): the first difference in training order

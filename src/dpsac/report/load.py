@@ -9,7 +9,6 @@ damaged or foreign one is one line naming it (ConfigError), never a traceback or
 from __future__ import annotations
 
 import csv
-import json
 import math
 from collections import Counter
 from collections.abc import Iterable, Mapping, Sequence
@@ -21,98 +20,17 @@ from typing import Any
 import numpy as np
 
 from dpsac.config import ConfigError
+from dpsac.runs.reading import (
+    damaged,
+    json_field,
+    json_strings,
+    json_value,
+    kind_of,
+    read_json_object,
+    read_status,
+    read_text,
+)
 from dpsac.sweep.grid import SWEEP_DIR
-
-# --- record files: UTF-8 text as JSON, JSON lines or CSV; every way one can fail is one line naming it
-
-
-def damaged(path: Path, why: str) -> ConfigError:
-    return ConfigError(f"{path} is damaged: {why}")
-
-
-def read_text(path: Path) -> str:
-    """A record file's text: dpsac writes UTF-8 without NUL bytes, so any other byte is damage."""
-    try:
-        data = path.read_bytes()
-    except OSError as e:
-        raise ConfigError(f"{path} cannot be read: {e.strerror or e}") from None
-    if (nul := data.find(b"\0")) >= 0:
-        raise damaged(path, f"byte {nul} is NUL")
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError as e:
-        raise damaged(path, f"byte {e.start} (0x{data[e.start]:02x}) is not UTF-8 text") from None
-
-
-def _loads(text: str) -> Any:
-    """The JSON value of ``text``; ValueError saying where it is not JSON."""
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError as e:
-        raise ValueError(f"not JSON ({e.msg}: line {e.lineno} column {e.colno})") from None
-    except RecursionError:
-        raise ValueError("not JSON (nested too deeply)") from None
-
-
-def read_json_file(path: Path) -> Any:
-    try:
-        return _loads(read_text(path))
-    except ValueError as e:
-        raise damaged(path, str(e)) from None
-
-
-# JSON's kinds of value, in words; bool before int, since a bool is an int to Python
-_NAMES: dict[type, str] = {
-    bool: "true or false",
-    int: "an integer",
-    float: "a number",
-    str: "a string",
-    list: "a list",
-    dict: "an object",
-}
-
-
-def _kind(value: Any) -> str:
-    return next((name for t, name in _NAMES.items() if isinstance(value, t)), "null")
-
-
-def json_field(obj: Any, key: str, kind: type, path: Path, *, required: bool = False, where: str = "it") -> Any:
-    """``obj[key]`` where it is a ``kind`` (a dotted key goes through nested objects: "config.seed"); None where it
-    is absent or null and not ``required``; anything else: ``path`` is damaged. A bool is no int, an int is a
-    float. ``where`` names ``obj`` in the message ("line 5")."""
-    owner = "its" if where == "it" else f"{where}'s"
-    value, walked = obj, ""
-    for part in key.split("."):
-        if not isinstance(value, dict):
-            what = f"{owner} {walked}" if walked else where
-            raise damaged(path, f"{what} is {_kind(value)}, not an object")
-        walked = f"{walked}.{part}" if walked else part
-        value = value.get(part)
-        if value is None:
-            if required:
-                raise damaged(path, f"{where} has no {key}")
-            return None
-    if kind is float and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    if not isinstance(value, kind) or (isinstance(value, bool) and kind is not bool):
-        raise damaged(path, f"{owner} {key} is {_kind(value)}, not {_NAMES[kind]}")
-    return value
-
-
-def json_strings(obj: Any, key: str, path: Path, *, where: str = "it") -> list[str] | None:
-    """``obj[key]`` where it is a list of strings, None where absent; anything else: ``path`` is damaged."""
-    items = json_field(obj, key, list, path, where=where)
-    if items is not None and not all(isinstance(x, str) for x in items):
-        owner = "its" if where == "it" else f"{where}'s"
-        raise damaged(path, f"{owner} {key} holds {_kind(next(x for x in items if not isinstance(x, str)))}")
-    return items
-
-
-def read_json_object(path: Path) -> dict[str, Any]:
-    obj = read_json_file(path)
-    if not isinstance(obj, dict):
-        raise damaged(path, f"it is {_kind(obj)}, not an object")
-    return obj
 
 
 @dataclass(frozen=True)
@@ -200,18 +118,6 @@ def read_config(path: Path) -> dict[str, Any] | None:
     json_strings(d, "hardware.cpu_isa", path)
     json_strings(d, "hardware.accelerators", path)
     json_field(d, "lock.sha256", str, path, required=d.get("lock") is not None)  # null: no lock installed it
-    return d
-
-
-def read_status(path: Path) -> dict[str, Any] | None:
-    """A run's status.json, None where it has none; one of another shape is damaged."""
-    if not path.exists():
-        return None
-    d = read_json_object(path)
-    json_field(d, "state", str, path, required=True)
-    json_field(d, "step", int, path, required=True)
-    json_field(d, "total_steps", int, path)
-    json_field(d, "train_time_s", float, path)
     return d
 
 
@@ -349,14 +255,14 @@ def read_events(root: Path) -> list[dict[str, Any]] | None:
         if not line.strip():
             continue
         try:
-            e = _loads(line)
+            e = json_value(line)
         except ValueError as err:
             if n == len(lines):  # the last line, with no newline after it: torn as it was written
                 continue
             raise damaged(path, f"line {n} is {err}") from None
         where = f"line {n}"
         if not isinstance(e, dict):
-            raise damaged(path, f"{where} is {_kind(e)}, not an object")
+            raise damaged(path, f"{where} is {kind_of(e)}, not an object")
         kind = json_field(e, "event", str, path, required=True, where=where)
         json_field(e, "time", str, path, required=True, where=where)
         json_field(e, "run", str, path, where=where)

@@ -115,13 +115,10 @@ def write_plan_page(plan: StudyPlan, out: Path) -> Path:
 
 def _own_rate(run_dir: Path, name: str) -> Rate | None:
     """A run under way's own training rate, from its status.json, where it has trained long enough to tell."""
-    from dpsac.report.load import read_status
+    from dpsac.sweep.records import read_status
 
-    try:
-        st = read_status(run_dir / "status.json")
-    except ConfigError:
-        return None
-    seconds, steps = (st or {}).get("train_time_s"), (st or {}).get("steps_with_updates")
+    st = read_status(run_dir)
+    seconds, steps = st.get("train_time_s"), st.get("steps_with_updates")
     if isinstance(seconds, int | float) and isinstance(steps, int) and steps >= 1000 and seconds > 0:
         return Rate(seconds / steps, 1, f"{name} so far")
     return None

@@ -9,7 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from dpsac.config import Config, ConfigError
-from dpsac.report.load import read_config, read_status
+from dpsac.report.load import read_config
+from dpsac.runs.reading import read_status
 
 
 @dataclass(frozen=True)

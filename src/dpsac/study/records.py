@@ -5,12 +5,11 @@ sweep skips what is done."""
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any
 
-from dpsac.config import ConfigError
-from dpsac.report.load import RECORD_FILES, load_runs, read_status
-from dpsac.runs import atomic_write_bytes
+from dpsac.report.load import RECORD_FILES, load_runs
+from dpsac.runs import atomic_write_bytes, reading
 from dpsac.sweep import SWEEP_DIR
+from dpsac.sweep.records import read_status
 
 # the report reads RECORD_FILES; progress.csv (tens of kilobytes) keeps the temperature, losses and entropy
 KEPT_FILES = (*RECORD_FILES, "progress.csv")
@@ -51,21 +50,15 @@ def diverged_dir(records: Path) -> Path:
 def committed(records: Path, name: str) -> bool:
     """Whether run ``name`` has its finished records committed: done, or diverged (kept apart); ConfigError for a
     damaged status.json."""
-    states = [(read_status(d / name / "status.json") or {}).get("state") for d in (records, diverged_dir(records))]
+    states = [
+        (reading.read_status(d / name / "status.json") or {}).get("state") for d in (records, diverged_dir(records))
+    ]
     return "done" in states or "diverged" in states
-
-
-def status_of(run: Path) -> dict[str, Any]:
-    """A run's status.json ({} where it has none, or a damaged one: a run being written is read again later)."""
-    try:
-        return read_status(run / "status.json") or {}
-    except ConfigError:
-        return {}
 
 
 def state(run: Path) -> str | None:
     """The state a run's status.json says (None where it has none)."""
-    return status_of(run).get("state")
+    return read_status(run).get("state")
 
 
 def diverged_runs(runs: Path) -> list[str]:

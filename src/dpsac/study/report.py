@@ -17,8 +17,9 @@ from dpsac import runs
 from dpsac.config import Config, ConfigError
 from dpsac.report.compare import signed_interval
 from dpsac.report.history import fresh_starts, stops
-from dpsac.report.load import RunData, load_runs
+from dpsac.report.load import RunData, load_runs, read_config
 from dpsac.report.stats import Stat, display
+from dpsac.runs.reading import json_field
 from dpsac.study.plan import Score, StudyPlan
 from dpsac.study.records import committed, diverged_dir
 from dpsac.study.scores import score_of, verdicts
@@ -134,11 +135,12 @@ def _history(plan: StudyPlan, records: Path, all_runs: list[RunData]) -> list[st
     for run in sorted(all_runs, key=lambda r: (r.env, r.label, r.seed)):
         base = records if run.path.is_relative_to(records) else diverged_dir(records)
         name = run.path.relative_to(base).as_posix()
-        config = runs.read_json(run.path / "config.json")
-        every = int(config.get("config", {}).get("checkpoint_every") or Config().checkpoint_every)
+        path = run.path / "config.json"
+        config = read_config(path) or {}
+        every = json_field(config, "config.checkpoint_every", int, path) or Config().checkpoint_every
         points = stops(base, name, every)
         if points:
-            resume = str(config.get("derived", {}).get("resume", "fresh-episode"))
+            resume = json_field(config, "derived.resume", str, path) or "fresh-episode"
             how = "its episode in progress going on" if resume == "exact" else "a fresh episode each time"
             resumed.append(f"{name} (from step {', '.join(f'{p:,}' for p in points)}; {how})")
         if fresh_starts(base, name) > 1:

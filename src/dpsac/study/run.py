@@ -36,9 +36,8 @@ from dpsac.study.records import (
     keep_runs,
     put_back,
     state,
-    status_of,
 )
-from dpsac.sweep.records import run_lock
+from dpsac.sweep.records import read_status, run_lock
 
 RECORDS_EVERY_S = 300.0  # how often finished runs' records are committed while the sweep trains
 LOG_HEAD = (
@@ -222,7 +221,7 @@ class Study:
         """Each unfinished run that has started, with its step, in a few words."""
         started = []
         for name in self.names():
-            st = status_of(self.runs / name)
+            st = read_status(self.runs / name)
             if st.get("state") not in (None, "done", "diverged"):
                 started.append(f"{name} at step {int(st.get('step') or 0):,}")
         return "; ".join(started) or "no run under way"

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Any, Literal, get_args
 
 from dpsac import runs
 from dpsac.config import Config, ConfigError
+from dpsac.runs import reading
 from dpsac.sweep.grid import SWEEP_DIR
 
 if TYPE_CHECKING:
@@ -149,11 +150,21 @@ class RunStatus:
 
 
 def read_status(run_dir: Path) -> dict[str, Any]:
-    with contextlib.suppress(OSError, ValueError):
-        status = runs.read_json(run_dir / "status.json")
-        if isinstance(status, dict):
-            return status
-    return {}
+    """A run's status.json; {} where it has none or a damaged one (``status_damage`` says how): its training
+    writes it anew."""
+    return _status(run_dir)[0]
+
+
+def status_damage(run_dir: Path) -> str | None:
+    """How a run's status.json is damaged, in one line; None where it is sound or absent."""
+    return _status(run_dir)[1]
+
+
+def _status(run_dir: Path) -> tuple[dict[str, Any], str | None]:
+    try:
+        return reading.read_status(run_dir / "status.json") or {}, None
+    except ConfigError as e:
+        return {}, str(e)
 
 
 def first_line(text: str | None) -> str | None:
@@ -166,7 +177,7 @@ def run_status(out: Path, name: str, total_steps: int | None = None) -> RunStatu
     ``total_steps`` is what the sweep asks for; a run done at fewer steps is resumable, not done.
     """
     run_dir = out / name
-    status = read_status(run_dir)
+    status, damage = _status(run_dir)
     state = status.get("state")
     step = int(status.get("step") or 0)
     total = total_steps if total_steps is not None else status.get("total_steps")
@@ -184,8 +195,8 @@ def run_status(out: Path, name: str, total_steps: int | None = None) -> RunStatu
         text = error_path.read_text() if error_path.exists() else None
         return make("failed", first_line(text) or status.get("error") or str(state))
     if status or runs.find_checkpoint(run_dir) is not None:
-        return make("interrupted")
-    return make("pending")
+        return make("interrupted", damage)
+    return make("pending", damage)
 
 
 def run_statuses(out: str | os.PathLike[str]) -> list[RunStatus]:
