@@ -1,7 +1,7 @@
 """The project's trained agents: the median seed's final policy of each task and label of a study.
 
     python experiments/make_trained.py [docs/study/runs docs/parity/runs:td3] --policies ~/study/runs [--out trained]
-        [--page docs/trained.md] [--videos docs/img/agents [--gif TASK...]]
+        [--page docs/trained.md] [--about TEXT] [--videos docs/img/agents [--gif TASK...]]
         [--retrain DIR [--workers 2] [--keep-unmatched]]
 
 For each task and label of the records folders (each with all its labels, or FOLDER:LABEL for that one), the
@@ -59,6 +59,10 @@ from dpsac.sweep.local import core_slots
 POLICY_FILES = ("policy.json", "policy.safetensors")  # from the run directory; config.json from the records
 CLIP_SECONDS = 10  # of each video: a whole Ant-v5 or HalfCheetah-v5 episode is 50 s, megabytes as a GIF
 LABELS = {"sac": "SAC", "dpsac": "DP-SAC", "td3": "TD3"}
+ABOUT = (  # the page's default: the 100k study's agents
+    "for each of the four tasks, SAC and DP-SAC after 100,000 steps of [the study of DP-SAC against SAC]"
+    "(study/README.md), and TD3 where the project has runs of it"
+)
 RULE = (
     "the lower median of the seeds by their evaluation at the budget (of n seeds, the (n + 1) // 2-th from the "
     "lowest: the 5th of 10; ties go to the lower seed)"
@@ -329,8 +333,9 @@ def videos(agents: list[dict[str, Any]], out: Path, where: Path, gifs: Sequence[
             print(f"{where / a['task']}{suffix}: {lengths[0]} steps, return {returns[0]:.1f}", flush=True)
 
 
-def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | None) -> str:
-    """The agents' page, written at ``where``; with ``videos``, each task's DP-SAC agent playing (HTML video)."""
+def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | None, about: str = ABOUT) -> str:
+    """The agents' page, written at ``where``; with ``videos``, each task's DP-SAC agent playing (HTML video);
+    ``about`` says which agents these are."""
     clips = " ".join(
         f'<video src="{os.path.relpath(videos / (a["task"] + ".webm"), where.parent)}" title="{a["task"]}" '
         'width="240" autoplay loop muted playsinline></video>'
@@ -369,11 +374,12 @@ def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | No
         if retrained
         else "Each is the policy its run ended with."
     )
+    tasks = [a["task"] for a in agents if a["label"] == "dpsac"] or [agents[0]["task"]]
+    example = f"{out}/{'Hopper-v5' if 'Hopper-v5' in tasks else tasks[0]}/dpsac"  # the task of the quickstart
     return f"""# Trained agents
 
-Trained policies to try without training first: for each of the four tasks, SAC and DP-SAC after 100,000 steps
-of [the study of DP-SAC against SAC](study/README.md), and TD3 where the project has runs of it; each is the
-seed whose score is the median of its seeds. Each folder holds the policy and the run's own configuration; the
+Trained policies to try without training first: {about}; each is the seed whose score is the median of its
+seeds. Each folder holds the policy and the run's own configuration; the
 score is the run's last evaluation (the mean return ± S.D. of its evaluation episodes). `dpsac eval` plays
 the same initial states again, but not the same digits: its numpy policy sums in another order than the
 trainer's XLA, and over hundreds of steps a fall comes earlier or later, so its returns can differ from the
@@ -388,8 +394,8 @@ recorded ones by about their spread.
 Run one, or record a video of it (needs `dpsac[video]` and, on a machine without a GPU, `libosmesa6`):
 
 ```bash
-dpsac eval {out}/Hopper-v5/dpsac --episodes 10
-dpsac eval {out}/Hopper-v5/dpsac --episodes 1 --video hopper.mp4
+dpsac eval {example} --episodes 10
+dpsac eval {example} --episodes 1 --video agent.mp4
 ```
 
 From Python, with numpy only:
@@ -398,13 +404,13 @@ From Python, with numpy only:
 import gymnasium as gym
 from dpsac import load_policy
 
-policy = load_policy("{out}/Hopper-v5/dpsac")
-env = gym.make("Hopper-v5")
+policy = load_policy("{example}")
+env = gym.make("{example.split("/")[-2]}")
 obs, _ = env.reset(seed=0)
 action = policy(obs)
 ```
 
-`dpsac export {out}/Hopper-v5/dpsac --format onnx` writes it for ONNX Runtime ([Using a trained
+`dpsac export {example} --format onnx` writes it for ONNX Runtime ([Using a trained
 agent](using.md)).
 
 Which seed: {RULE}. Each folder's `agent.json` names the run's records in the repository and the commit that
@@ -436,6 +442,7 @@ def main() -> None:
     parser.add_argument("--policies", type=Path, required=True, help="the run directories with their policies")
     parser.add_argument("--out", type=Path, default=Path("trained"))
     parser.add_argument("--page", type=Path, default=Path("docs/trained.md"))
+    parser.add_argument("--about", default=ABOUT, help="which agents these are, a Markdown clause for the page")
     parser.add_argument("--videos", type=Path, help="write each task's DP-SAC agent playing here (WebM)")
     parser.add_argument("--gif", nargs="*", default=[], metavar="TASK", help="and for these tasks a GIF too")
     parser.add_argument("--retrain", type=Path, metavar="DIR", help="retrain here the chosen runs lacking a policy")
@@ -461,9 +468,11 @@ def main() -> None:
         agents = [copy_agent(c, args.policies, args.retrain, args.out) for c in chosen]
     except ConfigError as e:
         raise SystemExit(f"make_trained: {e}") from e
-    for stale in {d for d in args.out.glob("*/*") if d.is_dir()} - {args.out / a["task"] / a["label"] for a in agents}:
+    # agents of this set no longer chosen; another set's folder below OUT (trained/1m/) is not one of them
+    made = {d for d in args.out.glob("*/*") if (d / "agent.json").is_file()}
+    for stale in made - {args.out / a["task"] / a["label"] for a in agents}:
         shutil.rmtree(stale)
-    atomic_write_bytes(args.page, page(agents, args.out, args.page, args.videos).encode())
+    atomic_write_bytes(args.page, page(agents, args.out, args.page, args.videos, args.about).encode())
     for a in agents:
         print(f"{a['task']} {a['label']}: seed {a['seed']}, the median of {a['picked_from']}, {a['return_mean']:.1f}")
     if args.videos is not None:

@@ -6,6 +6,7 @@ import csv
 import json
 import os
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -17,27 +18,63 @@ from dpsac.evaluate import eval_seed, run_episodes
 
 from helpers import dpsac_eval
 
-AGENTS = Path(os.environ.get("DPSAC_AGENTS", Path(__file__).resolve().parent.parent / "trained"))
-TASKS = ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5")
-LABELS = ("dpsac", "sac")
-SEEDS = 10  # per task and label in the study (docs/study/plan.md)
+ROOT = Path(__file__).resolve().parent.parent
+AGENTS = Path(os.environ.get("DPSAC_AGENTS", ROOT / "trained"))
 EPISODES = 5  # the first 5 of the recorded evaluation's 10 episodes, replayed from the same initial states
-FOLDERS = sorted(d for d in AGENTS.glob("*/*") if (d / "agent.json").exists())
-STUDY = Path(__file__).resolve().parent.parent / "docs" / "study" / "runs"
-PAGE = Path(__file__).resolve().parent.parent / "docs" / "trained.md"  # experiments/make_trained.py writes it last
 
 
-def finished_sets() -> dict[str, list[Path]]:
-    """The study's finished runs of each "task/label" whose 10 seeds are all done or diverged (the plan)."""
+@dataclass(frozen=True)
+class AgentSet:
+    """The agents experiments/make_trained.py made of one study's runs, in one folder, with their page."""
+
+    folder: Path  # <folder>/<task>/<label>/
+    records: Path  # the study's committed records
+    seeds: int  # per task and label in the study's plan
+    tasks: tuple[str, ...]
+    page: Path  # written last, once every agent of the set is made
+    others: frozenset[str] = frozenset()  # agents of other records in the folder
+
+
+SETS = (
+    # the 100k study's (docs/study/plan.md), with TD3 from the parity runs (the one task the project has TD3 runs of)
+    AgentSet(
+        AGENTS,
+        ROOT / "docs" / "study" / "runs",
+        10,
+        ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"),
+        ROOT / "docs" / "trained.md",
+        frozenset({"Hopper-v5/td3"}),
+    ),
+    # the 1M study's (docs/study/walker2d-1m/plan.md): its lower-median seeds at 1,000,000 steps
+    AgentSet(
+        AGENTS / "1m",
+        ROOT / "docs" / "study" / "walker2d-1m" / "runs",
+        5,
+        ("Walker2d-v5",),
+        ROOT / "docs" / "study" / "walker2d-1m" / "trained.md",
+    ),
+)
+LABELS = ("dpsac", "sac")
+
+
+def folders(agents: AgentSet) -> list[Path]:
+    return sorted(d for d in agents.folder.glob("*/*") if (d / "agent.json").exists())
+
+
+FOLDERS = [d for agents in SETS for d in folders(agents)]
+
+
+def finished_sets(agents: AgentSet) -> dict[str, list[Path]]:
+    """The study's finished runs of each "task/label" whose seeds are all done or diverged (the plan)."""
     finished: dict[str, list[Path]] = {}
     ended: dict[str, int] = {}
-    for records in (STUDY, STUDY.parent / "diverged"):
+    for records in (agents.records, agents.records.parent / "diverged"):
         for s in records.glob("*/*/seed_*/status.json"):
             state, key = json.loads(s.read_text())["state"], f"{s.parents[2].name}/{s.parents[1].name}"
             ended[key] = ended.get(key, 0) + (state in ("done", "diverged"))
-            if state == "done" and records == STUDY:
+            if state == "done" and records == agents.records:
                 finished.setdefault(key, []).append(s.parent)
-    return {key: runs for key, runs in finished.items() if ended[key] == SEEDS}
+    return {key: runs for key, runs in finished.items() if ended[key] == agents.seeds}
 
 
 def lower_median_seed(runs: list[Path]) -> int:
@@ -51,19 +88,23 @@ def lower_median_seed(runs: list[Path]) -> int:
     return sorted(ranked)[(len(ranked) - 1) // 2][1]
 
 
-def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_their_page_is() -> None:
-    # TD3 from the parity runs (the one task the project has TD3 runs of); SAC's and DP-SAC's of a task once its 10
-    # seeds of that label are finished, as the plan's addendum fixes; experiments/study_finish.sh makes them, and a
-    # session's end may stop it part-way, so all of them are required once the call that ends writes their page
-    sets = finished_sets()
-    names = [f"{d.parent.name}/{d.name}" for d in FOLDERS]
-    assert "Hopper-v5/td3" in names and set(names) <= {"Hopper-v5/td3", *sets}, (names, sorted(sets))
-    if PAGE.exists():
-        listed = re.findall(r"\| `trained/([^`]+)` \|", PAGE.read_text())
+@pytest.mark.parametrize("agents", SETS, ids=[a.folder.relative_to(AGENTS.parent).as_posix() for a in SETS])
+def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_their_page_is(
+    agents: AgentSet,
+) -> None:
+    # SAC's and DP-SAC's of a task once its seeds of that label are finished, as the plan fixes; the finishing
+    # script makes them, and a session's end may stop it part-way, so all are required once their page is written
+    sets = finished_sets(agents)
+    names = [f"{d.parent.name}/{d.name}" for d in folders(agents)]
+    assert set(names) <= {*agents.others, *sets}, (names, sorted(sets))
+    assert agents.others <= set(names) or not names, (names, agents.others)
+    if agents.page.exists():
+        prefix = re.escape(agents.folder.relative_to(AGENTS.parent).as_posix())
+        listed = re.findall(rf"\| `{prefix}/([^`/]+/[^`/]+)` \|", agents.page.read_text())
         assert listed == names, (listed, names)
-        if len(sets) == len(TASKS) * len(LABELS):
-            assert names == sorted({"Hopper-v5/td3", *sets})
-    for d in FOLDERS:
+        if len(sets) == len(agents.tasks) * len(LABELS):
+            assert names == sorted({*agents.others, *sets})
+    for d in folders(agents):
         assert sorted(p.name for p in d.iterdir()) == [
             "agent.json",
             "config.json",
@@ -75,10 +116,11 @@ def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_
         runs = sets.get(f"{d.parent.name}/{d.name}")
         if runs is not None:
             assert agent["seed"] == lower_median_seed(runs) and agent["picked_from"] == len(runs), agent["seed"]
-            assert agent["records"] == f"docs/study/runs/{d.parent.name}/{d.name}/seed_{agent['seed']}"
+            records = agents.records.relative_to(ROOT).as_posix()
+            assert agent["records"] == f"{records}/{d.parent.name}/{d.name}/seed_{agent['seed']}"
 
 
-@pytest.mark.parametrize("folder", FOLDERS, ids=[f"{d.parent.name}-{d.name}" for d in FOLDERS])
+@pytest.mark.parametrize("folder", FOLDERS, ids=[d.relative_to(AGENTS).as_posix().replace("/", "-") for d in FOLDERS])
 def test_an_agent_replays_its_recorded_evaluation(folder: Path) -> None:
     agent = json.loads((folder / "agent.json").read_text())
     config = json.loads((folder / "config.json").read_text())["config"]

@@ -126,6 +126,7 @@ def _own_rate(run_dir: Path, name: str) -> Rate | None:
 
 def status(plan: StudyPlan, rates_from: Sequence[Path]) -> str:
     """Each run's state and step, from the committed records and the study root's runs, and what is left."""
+    from dpsac.study.records import committed
     from dpsac.sweep.records import run_status
 
     repo = repository(plan)
@@ -133,8 +134,7 @@ def status(plan: StudyPlan, rates_from: Sequence[Path]) -> str:
     rows, left, starts, own = [], [], [], []
     for cfg in plan.configs():
         name = runs.run_dir_for(".", cfg).as_posix()
-        record = repo / plan.records / name / "status.json"
-        if record.exists():
+        if committed(repo / plan.records, name):  # done, or diverged: the plan's rule scores what it reached
             rows.append(f"{name:<40} done (committed)")
             continue
         st = run_status(root, name, plan.budget)
