@@ -192,7 +192,7 @@ def run_status(out: Path, name: str, total_steps: int | None = None) -> RunStatu
     if state == "done" and (total is None or step >= total):
         return make("done")
     if error_path.exists() or state in ("failed", "diverged"):
-        text = error_path.read_text() if error_path.exists() else None
+        text = error_path.read_text(errors="replace") if error_path.exists() else None  # only shown
         return make("failed", first_line(text) or status.get("error") or str(state))
     if status or runs.find_checkpoint(run_dir) is not None:
         return make("interrupted", damage)
