@@ -374,8 +374,9 @@ def page(agents: list[dict[str, Any]], out: Path, where: Path, videos: Path | No
         if retrained
         else "Each is the policy its run ended with."
     )
-    tasks = [a["task"] for a in agents if a["label"] == "dpsac"] or [agents[0]["task"]]
-    example = f"{out}/{'Hopper-v5' if 'Hopper-v5' in tasks else tasks[0]}/dpsac"  # the task of the quickstart
+    # the quickstart's task and algorithm where the set has them
+    first = min(agents, key=lambda a: (a["label"] != "dpsac", a["task"] != "Hopper-v5", a["task"], a["label"]))
+    example = f"{out}/{first['task']}/{first['label']}"
     return f"""# Trained agents
 
 Trained policies to try without training first: {about}; each is the seed whose score is the median of its

@@ -97,6 +97,35 @@ def test_the_lower_median_seed_is_copied_with_its_config_and_score(tmp_path: Pat
     assert "Each is the policy its run ended with." in text and agent["retrained"] is False
 
 
+def test_a_second_set_of_agents_below_out_is_its_own_and_a_call_on_out_leaves_it(tmp_path: Path) -> None:
+    """The 1M study's agents go to trained/1m/<task>/<label> with a page of their own (--about says which they
+    are); a later call for the agents in trained/ removes its own stale agents, never that set."""
+    records, policies, out = tmp_path / "records", tmp_path / "policies", tmp_path / "trained"
+    for seed, score in enumerate([3.0, 1.0, 2.0]):
+        d = write_run(records, "Walker2d-v5", "dpsac", seed, [(1_000_000, score)], total=1_000_000)
+        (policies / d.relative_to(records)).mkdir(parents=True)
+        for name in ("policy.json", "policy.safetensors"):
+            (policies / d.relative_to(records) / name).write_text(f"dpsac {seed}")
+    about = "on Walker2d-v5, DP-SAC after 1,000,000 steps of [the study](README.md)"
+    done = agents(records, policies, out / "1m", tmp_path / "1m.md", "--about", about)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == ["Walker2d-v5 dpsac: seed 2, the median of 3, 2.0"]
+    text = (tmp_path / "1m.md").read_text()
+    assert f"Trained policies to try without training first: {about}; each is the seed" in text
+    assert f"dpsac eval {out / '1m'}/Walker2d-v5/dpsac --episodes 10" in text  # its own task, not Hopper-v5
+    first = write_run(tmp_path / "short", "Hopper-v5", "sac", 0, [(100_000, 5.0)], total=100_000)
+    (policies / "Hopper-v5" / "sac" / "seed_0").mkdir(parents=True)
+    for name in ("policy.json", "policy.safetensors"):
+        (policies / "Hopper-v5" / "sac" / "seed_0" / name).write_text("sac 0")
+    assert first.exists()
+    done = agents(tmp_path / "short", policies, out, tmp_path / "a.md")
+    assert done.returncode == 0, done.stderr
+    assert (out / "Hopper-v5" / "sac" / "agent.json").exists()
+    assert (out / "1m" / "Walker2d-v5" / "dpsac" / "policy.json").read_text() == "dpsac 2"
+    text = (tmp_path / "a.md").read_text()
+    assert f"dpsac eval {out}/Hopper-v5/sac --episodes 10" in text and about not in text  # an agent it has
+
+
 def test_a_folder_with_a_label_gives_that_label_alone_and_a_label_in_two_folders_is_refused(
     tmp_path: Path,
 ) -> None:
