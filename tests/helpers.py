@@ -28,6 +28,18 @@ SHORT: dict[str, Any] = dict(
     batch_size=64,
 )
 
+# Smaller still, for the runs that test the loop's bookkeeping (resume, damage, failures) rather than learning:
+# every 100 steps an evaluation and a checkpoint; files that use it share its compiled programs
+TINY: dict[str, Any] = dict(
+    exploration_steps=100,
+    batch_size=32,
+    hidden=(16, 16),
+    eval_every=100,
+    eval_episodes=1,
+    log_every=50,
+    checkpoint_every=100,
+)
+
 
 def short_run(out: Path, algo: str, **overrides: Any) -> Path:
     return train(Config(algo=algo, out=str(out), **{**SHORT, **overrides}), progress=False)  # type: ignore[arg-type]

@@ -17,7 +17,7 @@ from dpsac.report.history import stops
 from dpsac.report.load import read_events
 from dpsac.report.same import first_difference
 
-from helpers import read_rows
+from helpers import TINY, read_rows
 
 STUDY = Path(__file__).parents[1] / "docs" / "study" / "runs"
 RUN = "Hopper-v5/sac/seed_0"  # the run each report case damages, among the four copied
@@ -246,18 +246,8 @@ def test_damaged_records_compared_for_the_same_digits_are_one_line(tmp_path: Pat
 
 # --- checkpoints: a tiny real run with two of them (steps 200 and 300), damaged, then resumed
 
-# test_reliability.py's toy run, so that the suite compiles its programs once for both files
-TOY: dict[str, Any] = dict(
-    algo="dpsac",
-    env="toy_envs:PointEnv",
-    exploration_steps=100,
-    batch_size=32,
-    hidden=(16, 16),
-    eval_every=100,
-    eval_episodes=1,
-    log_every=50,
-    checkpoint_every=100,
-)
+# test_reliability.py's toy task at the shared tiny settings, so that the suite compiles its programs once for both
+TOY: dict[str, Any] = dict(algo="dpsac", env="toy_envs:PointEnv", **TINY)
 
 
 def flags(settings: dict[str, Any]) -> list[str]:

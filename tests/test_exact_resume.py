@@ -16,7 +16,7 @@ import pytest
 
 from dpsac import Config, train
 
-from helpers import read_rows, without
+from helpers import TINY, read_rows, without
 
 TESTS = Path(__file__).parent
 CLOCKS = ("wall_time", "sps")
@@ -101,16 +101,7 @@ def test_killed_and_resumed_is_the_uninterrupted_run(tmp_path: Path, case: str) 
     assert config["derived"]["resume"] == "exact"
 
 
-SMALL: dict[str, Any] = dict(
-    total_steps=400,
-    exploration_steps=100,
-    batch_size=32,
-    hidden=(16, 16),
-    eval_every=100,
-    eval_episodes=1,
-    log_every=50,
-    checkpoint_every=100,
-)
+SMALL: dict[str, Any] = dict(total_steps=400, **TINY)
 
 
 def test_a_task_whose_state_cannot_be_saved_resumes_in_a_fresh_episode(

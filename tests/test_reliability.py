@@ -21,19 +21,9 @@ from dpsac import Config, ConfigError, train
 from dpsac.runs import CheckpointWriteError, load_checkpoint, save_checkpoint
 from dpsac.train import DivergenceError
 
-from helpers import read_rows, without
+from helpers import TINY, read_rows, without
 
-TOY: dict[str, Any] = dict(
-    env="toy_envs:PointEnv",
-    total_steps=600,
-    exploration_steps=100,
-    batch_size=32,
-    hidden=(16, 16),
-    eval_every=100,
-    eval_episodes=1,
-    log_every=50,
-    checkpoint_every=100,
-)
+TOY: dict[str, Any] = dict(env="toy_envs:PointEnv", total_steps=600, **TINY)
 TESTS = Path(__file__).parent
 
 
