@@ -22,7 +22,9 @@ Nothing here changes training: the episodes run on the evaluation environment af
 
 from __future__ import annotations
 
+import functools
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -176,7 +178,7 @@ def summarise(
     row: dict[str, Any] = {
         "bias_steps": steps,
         "bias_dropped": dropped,
-        "bias_episode_return": float(np.mean([sum(ep.rew) for ep in episodes])),
+        "bias_episode_return": float(np.mean([_step_by_step(ep.rew) for ep in episodes])),
     }
     if steps == 0:  # every step dropped (episodes too short for gamma): the figures stay empty
         return row
@@ -210,3 +212,9 @@ def summarise(
 
 def _ratio(a: float, b: float) -> float:
     return a / b if b > 0 else math.nan
+
+
+def _step_by_step(rewards: list[float]) -> float:
+    """The rewards summed in order, one addition a step: Python 3.12's sum() compensates its rounding, 3.11's
+    does not, and a run's digits must not follow the interpreter."""
+    return functools.reduce(operator.add, rewards, 0.0)
