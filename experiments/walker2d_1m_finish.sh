@@ -12,6 +12,10 @@
 #    of the same seed (only where both trained on one CPU kind), into docs/study/walker2d-1m/after.md.
 # Stopped part-way (a session's end), `git add trained/1m && git commit` keeps the agents made, and running this
 # again goes on from them.
+# What stays to be written by hand: the page's part after its marker line (the paper's Table 2 row beside the
+# verdict, the bias diagnostic through 1M in words, after.md's figures), the study's own S.D. in docs/cluster.md's
+# Walker2d-v5 row, and mkdocs.yml: the page and trained.md in the navigation under Results, the report's other
+# pages (table, aggregate, compare, bias) and after.md under not_in_nav.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=${STUDY_ROOT:-$HOME/walker1m}
