@@ -150,14 +150,9 @@ class RunStatus:
 
 
 def read_status(run_dir: Path) -> dict[str, Any]:
-    """A run's status.json; {} where it has none or a damaged one (``status_damage`` says how): its training
+    """A run's status.json; {} where it has none or a damaged one (``run_status`` names the damage): its training
     writes it anew."""
     return _status(run_dir)[0]
-
-
-def status_damage(run_dir: Path) -> str | None:
-    """How a run's status.json is damaged, in one line; None where it is sound or absent."""
-    return _status(run_dir)[1]
 
 
 def _status(run_dir: Path) -> tuple[dict[str, Any], str | None]:
