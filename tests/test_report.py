@@ -17,6 +17,7 @@ import pytest
 
 from dpsac.cli import main
 from dpsac.report import ReportOptions, make_report
+from dpsac.report.aggregate import probability_of_improvement, score_distribution
 from dpsac.report.compare import PERMUTATIONS, compare_values, iqm, iqm_permutation_p
 from dpsac.report.load import load_runs
 from dpsac.report.stats import make_groups
@@ -148,6 +149,27 @@ def test_report_numbers_match_hand_computation(runs_dir: Path, tmp_path: Path) -
     assert r"$300.00 \pm 50.00$ ($n=3$, @200k)" in tex and r"\toprule" in tex
     aggregate_md = (out / "aggregate.md").read_text()
     assert "| SAC | 2 x 2 | 0.400 [" in aggregate_md
+
+
+def test_the_aggregates_fast_statistics_are_rliables_to_the_digit() -> None:
+    """The probability of improvement and the score distribution, written for speed, equal rliable's own on runs
+    with ties, NaNs and equal columns, run counts 1 to 11 and 1 to 4 tasks: the one reference they keep."""
+    from rliable import library, metrics
+
+    rng = np.random.default_rng(0)
+    for _ in range(100):
+        n, m, tasks = int(rng.integers(1, 12)), int(rng.integers(1, 12)), int(rng.integers(1, 5))
+        x = rng.integers(0, 5, (n, tasks)) / 4 if rng.random() < 0.5 else rng.normal(size=(n, tasks))
+        y = rng.integers(0, 5, (m, tasks)) / 4 if rng.random() < 0.5 else rng.normal(size=(m, tasks))
+        if n == m and rng.random() < 0.2:
+            y[:, 0] = x[:, 0]  # a task where both are the same runs: 0.5 without a test
+        if rng.random() < 0.05:
+            x[0, -1] = np.nan
+        want = metrics.probability_of_improvement(x, y)
+        got = probability_of_improvement(x, y)
+        assert got == want or (math.isnan(got) and math.isnan(want)), (x, y, got, want)
+        taus = np.linspace(min(0.0, float(np.nanmin(x))), max(1.0, float(np.nanmax(x))), 101)
+        np.testing.assert_array_equal(score_distribution(x, taus), library.score_distributions(x, taus))
 
 
 def test_torn_and_repeated_rows_are_said_not_hidden(tmp_path: Path) -> None:

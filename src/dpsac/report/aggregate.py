@@ -120,6 +120,28 @@ def _seeded_global_numpy(seed: int) -> Iterator[None]:
         np.random.set_state(saved)
 
 
+def probability_of_improvement(scores_x: np.ndarray, scores_y: np.ndarray) -> float:
+    """P(X > Y) averaged over the tasks, ties counted half: rliable's ``metrics.probability_of_improvement`` to the
+    digit (its Mann-Whitney U is this count), without scipy's test for each task of each bootstrap resample, which
+    took most of a report's time. ``scores_*``: [runs, tasks]."""
+    per_task: list[float] = []
+    for x, y in zip(scores_x.T, scores_y.T, strict=True):
+        if np.array_equal(x, y):
+            per_task.append(0.5)
+        elif np.isnan(x).any() or np.isnan(y).any():  # as scipy's test propagates a NaN
+            per_task.append(np.nan)
+        else:
+            greater, ties = (x[:, None] > y[None, :]).sum(), (x[:, None] == y[None, :]).sum()
+            per_task.append((greater + 0.5 * ties) / (len(x) * len(y)))
+    return float(np.mean(per_task))
+
+
+def score_distribution(scores: np.ndarray, taus: np.ndarray) -> np.ndarray:
+    """The fraction of all runs' scores on all tasks above each tau: rliable's ``library.score_distributions`` to the
+    digit (both count, then divide), for every tau at once instead of a Python call each. [taus]."""
+    return (np.asarray(scores)[..., None] > np.asarray(taus)).reshape(-1, len(taus)).mean(axis=0)
+
+
 def aggregate(
     groups: Sequence[Group],
     random_scores: Mapping[str, float],
@@ -221,10 +243,12 @@ def _estimate(
         poi_point: dict[str, np.ndarray] = {}
         poi_ci: dict[str, np.ndarray] = {}
         if pairs:
-            poi_point, poi_ci = library.get_interval_estimates(pairs, metrics.probability_of_improvement, reps=reps)
+            poi_point, poi_ci = library.get_interval_estimates(pairs, probability_of_improvement, reps=reps)
         everything = np.concatenate([s.ravel() for s in scores.values()])
         taus = np.linspace(min(0.0, float(everything.min())), max(1.0, float(everything.max())), 101)
-        profiles, profile_cis = library.create_performance_profile(scores, taus, reps=reps)
+        profiles, profile_cis = library.create_performance_profile(
+            scores, taus, custom_profile_func=score_distribution, reps=reps
+        )
     improvement: dict[tuple[str, str], tuple[float, float, float]] = {}
     for x, y in itertools.permutations(labels, 2):
         lo, hi = np.ravel(poi_ci[f"{x},{y}"])  # [2, 1]
