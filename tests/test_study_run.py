@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 
 from dpsac.cli import main
+from dpsac.config import ConfigError
 from dpsac.study import load_plan
 from dpsac.study.run import code_commit, first_run, sweep_args
 
@@ -258,3 +259,21 @@ def test_unfinished_runs_of_another_cpu_kind_are_set_aside_and_logged(repo: Path
     assert "Pendulum-v1/sac/seed_0 trained on another CPU kind" in (repo / "study/log.md").read_text()
     study.set_aside("avx avx2 fma avx512f")  # the same kind again: nothing moves
     assert (root / "runs/Pendulum-v1/maxlogp/seed_0").exists() and len(said) == 1
+
+
+@pytest.mark.parametrize("damage", [b"\xff\xfe", b"", b"{'avx': 1}"], ids=["not-utf8", "empty", "not-features"])
+def test_a_damaged_cpu_kind_file_is_one_line_and_sets_nothing_aside(repo: Path, tmp_path: Path, damage: bytes) -> None:
+    from dpsac.study.run import Study
+
+    plan = _plan(repo, tmp_path / "root")
+    _commit_plan(repo, plan)
+    root = tmp_path / "root"
+    (root / "runs/Pendulum-v1/sac/seed_0").mkdir(parents=True)
+    (root / "runs/Pendulum-v1/sac/seed_0/status.json").write_text(json.dumps({"state": "running", "step": 100}))
+    (root / "cpu_isa").write_bytes(damage)
+    study = Study(load_plan(plan), repo, root, lambda _: None)
+    with pytest.raises(ConfigError, match=r"cpu_isa is damaged \(.*\): it names the CPU kind") as e:
+        study.set_aside("avx avx2 fma")
+    assert "\n" not in str(e.value)
+    assert (root / "runs/Pendulum-v1/sac/seed_0").exists() and not (root / "set-aside").exists()
+    assert (root / "cpu_isa").read_bytes() == damage

@@ -282,16 +282,35 @@ class Study:
     def set_aside(self, isa: str) -> None:
         """Unfinished runs trained on another kind of CPU start again from step 0 (a checkpoint cannot follow)."""
         mark = self.root / "cpu_isa"
-        if mark.exists() and mark.read_text().strip() != isa:
+        was = _recorded_cpu_kind(mark)
+        if was is not None and was != isa:
             aside = self.root / "set-aside" / datetime.datetime.now(datetime.UTC).strftime("%Y%m%dT%H%M%SZ")
             for run in sorted(self.runs.glob("*/*/seed_*")):
                 if state(run) not in ("done", "diverged"):
                     name = run.relative_to(self.runs).as_posix()
                     (aside / name).parent.mkdir(parents=True, exist_ok=True)
                     run.rename(aside / name)
-                    was = mark.read_text().strip()
                     self.note(f"{name} trained on another CPU kind ({was}); set aside in {aside}, from step 0 again")
         runs.atomic_write_bytes(mark, (isa + "\n").encode())
+
+
+def _recorded_cpu_kind(mark: Path) -> str | None:
+    """The CPU kind the root's runs trained on, as its ``cpu_isa`` file says (None: none yet); ConfigError for a
+    damaged one, which must not set the runs aside."""
+    if not mark.exists():
+        return None
+    try:
+        text = mark.read_bytes().decode("utf-8").strip()
+    except (OSError, UnicodeDecodeError) as e:
+        text, why = "", str(e)
+    else:
+        why = "it is not a list of CPU features"
+    if not text or not all(c.isalnum() or c in "_ " for c in text):
+        raise ConfigError(
+            f"{mark} is damaged ({why}): it names the CPU kind the study's runs trained on; write that kind back "
+            "(the runs' config.json give it under hardware.cpu_isa) or move the file aside to take this machine's"
+        )
+    return text
 
 
 def run(
