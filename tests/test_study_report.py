@@ -176,3 +176,23 @@ def test_the_hand_written_part_of_a_results_page_is_kept(tmp_path: Path) -> None
 def test_the_1m_studys_plan_names_its_scores() -> None:
     plan = load_plan(REPO / "docs/study/walker2d-1m/plan.toml")
     assert [s.kind for s in (plan.primary, *plan.secondary)] == ["window", "max", "at-budget"]
+
+
+def test_a_readme_or_results_page_that_is_not_text_is_one_line_and_left_as_it_is(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    plan = _repo(tmp_path, PLAN)
+    _records(plan, {"sac": [100, 110, 120, 130, 140], "dpsac": [1100, 1110, 1120, 1130, 1140]})
+    readme = plan.parent / "README.md"
+    readme.write_bytes(b"# A project\n\xff\n")
+    assert main(["study", "report", str(plan), "--no-figures", "--readme", str(readme)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"dpsac: error: {readme} is damaged: byte 12 (0xff) is not UTF-8 text") and "\n" not in err
+    assert readme.read_bytes() == b"# A project\n\xff\n"
+    page = plan.parent / "report" / "README.md"
+    page.parent.mkdir()
+    page.write_bytes(b"an old answer \xff\n")  # its hand-written part cannot be found, so it is not overwritten
+    assert main(["study", "report", str(plan), "--no-figures"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"dpsac: error: {page} is damaged: byte 14 (0xff)") and "\n" not in err
+    assert page.read_bytes() == b"an old answer \xff\n"

@@ -19,7 +19,7 @@ from dpsac.report.compare import signed_interval
 from dpsac.report.history import fresh_starts, stops
 from dpsac.report.load import RunData, load_runs, read_config
 from dpsac.report.stats import Stat, display
-from dpsac.runs.reading import json_field
+from dpsac.runs.reading import json_field, read_text
 from dpsac.study.plan import Score, StudyPlan
 from dpsac.study.records import committed, diverged_dir
 from dpsac.study.scores import score_of, verdicts
@@ -214,7 +214,7 @@ def _readme_block(
 def _markers_in(path: Path, plan: StudyPlan) -> str:
     """``path``'s text, refused in one line where it lacks the plan's markers."""
     start, end = readme_markers(plan)
-    text = path.read_text() if path.is_file() else ""
+    text = read_text(path) if path.is_file() else ""
     if start not in text or end not in text.split(start, 1)[1]:
         raise ConfigError(f"readme={str(path)!r} is invalid: it lacks the lines {start!r} and {end!r}")
     return text
@@ -293,7 +293,7 @@ def study_report(
         "across": over,
         "secondary": [{"score": s.describe(plan.budget), "tasks": scored} for s, scored in secondary],
     }
-    old = (out / "README.md").read_text() if (out / "README.md").is_file() else ""
+    old = read_text(out / "README.md") if (out / "README.md").is_file() else ""  # its hand-written part is kept
     hand = old[old.index(HAND) :] if HAND in old else ""
     runs.atomic_write_bytes(out / "summary.json", (json.dumps(summary, indent=2) + "\n").encode())
     runs.atomic_write_bytes(out / "README.md", ("\n".join(lines) + ("\n" + hand if hand else "")).encode())
