@@ -21,6 +21,9 @@ from test_study import _repo
 REPO = Path(__file__).parents[1]
 SEEDS = (0, 1, 2, 3, 4)
 
+# DP-SAC ahead by 1000 on every seed
+AHEAD: dict[str, list[float]] = {"sac": [100, 110, 120, 130, 140], "dpsac": [1100, 1110, 1120, 1130, 1140]}
+
 PLAN = """
 [study]
 question = "Does DP-SAC beat SAC on Hopper-v5 at 100k?"
@@ -123,7 +126,7 @@ def test_a_diverged_run_is_scored_by_what_it_reached_and_twice_where_it_reached_
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     plan = _repo(tmp_path, PLAN)
-    records = _records(plan, {"sac": [100, 110, 120, 130, 140], "dpsac": [1100, 1110, 1120, 1130, 1140]})
+    records = _records(plan, AHEAD)
     _diverge(records, "Hopper-v5/dpsac/seed_1", 85_000)  # reached 80k and 85k of (75k, 100k]
     _diverge(records, "Hopper-v5/dpsac/seed_3", 60_000)  # reached none of it
     assert main(["study", "report", str(plan), "--no-figures"]) == 0
@@ -142,7 +145,7 @@ def test_the_readme_block_is_written_between_the_plans_markers(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     plan = _repo(tmp_path, PLAN)
-    _records(plan, {"sac": [100, 110, 120, 130, 140], "dpsac": [1100, 1110, 1120, 1130, 1140]})
+    _records(plan, AHEAD)
     readme = plan.parent / "README.md"
     readme.write_text("# A project\n\nbefore\n")
     assert main(["study", "report", str(plan), "--no-figures", "--readme", str(readme)]) == 2
@@ -163,7 +166,7 @@ def test_the_hand_written_part_of_a_results_page_is_kept(tmp_path: Path) -> None
     from dpsac.study.report import HAND
 
     plan = _repo(tmp_path, PLAN)
-    _records(plan, {"sac": [100, 110, 120, 130, 140], "dpsac": [1100, 1110, 1120, 1130, 1140]})
+    _records(plan, AHEAD)
     page = plan.parent / "report" / "README.md"
     page.parent.mkdir()
     page.write_text(f"an old answer\n\n{HAND}\n\n## What it means\n\nwords\n")
@@ -182,7 +185,7 @@ def test_a_readme_or_results_page_that_is_not_text_is_one_line_and_left_as_it_is
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     plan = _repo(tmp_path, PLAN)
-    _records(plan, {"sac": [100, 110, 120, 130, 140], "dpsac": [1100, 1110, 1120, 1130, 1140]})
+    _records(plan, AHEAD)
     readme = plan.parent / "README.md"
     readme.write_bytes(b"# A project\n\xff\n")
     assert main(["study", "report", str(plan), "--no-figures", "--readme", str(readme)]) == 2
