@@ -3,59 +3,39 @@
     python experiments/same_start.py docs/study/walker2d-1m/runs docs/study/runs [--steps 100000]
 
 For each run of LONG (task/label/seed) that SHORT also holds, every row of SHORT's eval.csv and progress.csv up
-to ``--steps`` (the shorter budget) should be in LONG's run, equal but for the clocks (``first_difference``), where
-both trained on the same CPU kind (XLA compiles for the CPU it finds, and the digits follow it) and neither
-stopped and resumed inside those steps (a resume from before exact resume existed starts a fresh episode). Each
-run gets one line: the same, where and how it parts, or why it is not compared. It decides nothing: the 1M
-study's plan (docs/study/walker2d-1m/plan.md) reports it beside the verdict.
+to ``--steps`` (the shorter budget) should be in LONG's run, equal but for the clocks (``dpsac reproduce``'s
+comparison), where both trained on the same CPU kind (XLA compiles for the CPU it finds, and the digits follow
+it) and neither stopped and resumed inside those steps (a resume from before exact resume existed starts a fresh
+episode). Each run gets one line: the same, where and how it parts, or why it is not compared. It decides
+nothing: the 1M study's plan (docs/study/walker2d-1m/plan.md) reports it beside the verdict.
 """
 
 from __future__ import annotations
 
 import argparse
-import tempfile
 from pathlib import Path
 
 from dpsac.config import ConfigError
-from dpsac.report.history import stops
-from dpsac.report.load import load_runs, read_config
-from dpsac.report.same import first_difference
-from dpsac.runs import atomic_write_bytes
-from dpsac.runs.reading import json_field, read_text
+from dpsac.report.load import load_runs
+from dpsac.reproduce import Record, compare, read_record
+from dpsac.runs.reading import json_strings
 
 
-def cpu_kind(run: Path) -> tuple[str, ...]:
-    config = read_config(run / "config.json") or {}
-    return tuple(json_field(config, "hardware.cpu_isa", list, run / "config.json") or ())
+def cpu_kind(record: Record) -> tuple[str, ...]:
+    return tuple(json_strings(record.meta, "hardware.cpu_isa", record.path / "config.json") or ())
 
 
-def resumed_before(records: Path, run: Path, steps: int) -> list[int]:
-    """The steps up to ``steps`` at which the run stopped and resumed (its sweep's events)."""
-    config = read_config(run / "config.json") or {}
-    every = json_field(config, "config.checkpoint_every", int, run / "config.json") or steps
-    return [s for s in stops(records, run.relative_to(records).as_posix(), every) if s <= steps]
-
-
-def up_to(run: Path, steps: int, into: Path) -> Path:
-    """A copy of the run's eval.csv and progress.csv with only their rows up to ``steps``."""
-    for name in ("eval.csv", "progress.csv"):
-        if (run / name).exists():
-            head, *rows = read_text(run / name).splitlines()
-            kept = [r for r in rows if r and int(r.split(",", 1)[0]) <= steps]
-            atomic_write_bytes(into / name, ("\n".join([head, *kept]) + "\n").encode())
-    return into
-
-
-def verdict(long: Path, short: Path, run_long: Path, run_short: Path, steps: int) -> str:
-    if cpu_kind(run_long) != cpu_kind(run_short):
-        kinds = f"{' '.join(cpu_kind(run_long)) or '?'} against {' '.join(cpu_kind(run_short)) or '?'}"
+def verdict(run_long: Path, run_short: Path, steps: int) -> str:
+    """``dpsac reproduce``'s comparison of the shorter run's rows up to ``steps`` with the longer run's."""
+    long, short = read_record(run_long), read_record(run_short)
+    if cpu_kind(long) != cpu_kind(short):
+        kinds = f"{' '.join(cpu_kind(long)) or '?'} against {' '.join(cpu_kind(short)) or '?'}"
         return f"not compared: trained on another CPU kind ({kinds})"
-    resumed = resumed_before(long, run_long, steps) + resumed_before(short, run_short, steps)
+    resumed = sorted(s for s in (*long.stops, *short.stops) if s <= steps)
     if resumed:
-        return f"not compared: resumed inside the first {steps:,} steps (at {', '.join(map(str, sorted(resumed)))})"
-    with tempfile.TemporaryDirectory() as tmp:
-        differ = first_difference(up_to(run_short, steps, Path(tmp)), run_long)
-    return "the same in every row but the clocks" if differ is None else f"parts: {differ}"
+        return f"not compared: resumed inside the first {steps:,} steps (at {', '.join(map(str, resumed))})"
+    said = compare(short, run_long, steps)
+    return "the same in every row but the clocks" if said.identical else f"parts: {'; '.join(said.lines)}"
 
 
 def main() -> None:
@@ -68,7 +48,7 @@ def main() -> None:
         short = {(r.env, r.label, r.seed): r.path for r in load_runs(args.short)}
         for r in sorted(load_runs(args.long), key=lambda r: (r.env, r.label, r.seed)):
             if (r.env, r.label, r.seed) in short:
-                line = verdict(args.long, args.short, r.path, short[r.env, r.label, r.seed], args.steps)
+                line = verdict(r.path, short[r.env, r.label, r.seed], args.steps)
                 print(f"{r.env}/{r.label}/seed_{r.seed}: {line}")
     except ConfigError as e:
         raise SystemExit(f"same_start: {e}") from e
