@@ -15,6 +15,7 @@ import pytest
 from dpsac import load_policy
 from dpsac.envs import _make_raw
 from dpsac.evaluate import eval_seed, run_episodes
+from dpsac.study import StudyPlan, load_plan
 
 from helpers import dpsac_eval
 
@@ -28,33 +29,23 @@ class AgentSet:
     """The agents experiments/make_trained.py made of one study's runs, in one folder, with their page."""
 
     folder: Path  # <folder>/<task>/<label>/
-    records: Path  # the study's committed records
-    seeds: int  # per task and label in the study's plan
-    tasks: tuple[str, ...]
+    plan: StudyPlan  # the study's records, tasks, labels and seeds
     page: Path  # written last, once every agent of the set is made
     others: frozenset[str] = frozenset()  # agents of other records in the folder
 
+    @property
+    def records(self) -> Path:
+        return ROOT / self.plan.records
+
 
 SETS = (
-    # the 100k study's (docs/study/plan.md), with TD3 from the parity runs (the one task the project has TD3 runs of)
+    # the 100k study's, with TD3 from the parity runs (the one task the project has TD3 runs of)
+    AgentSet(AGENTS, load_plan(ROOT / "docs/study/plan.toml"), ROOT / "docs/trained.md", frozenset({"Hopper-v5/td3"})),
+    # the 1M study's: its lower-median seeds at 1,000,000 steps
     AgentSet(
-        AGENTS,
-        ROOT / "docs" / "study" / "runs",
-        10,
-        ("Ant-v5", "HalfCheetah-v5", "Hopper-v5", "Walker2d-v5"),
-        ROOT / "docs" / "trained.md",
-        frozenset({"Hopper-v5/td3"}),
-    ),
-    # the 1M study's (docs/study/walker2d-1m/plan.md): its lower-median seeds at 1,000,000 steps
-    AgentSet(
-        AGENTS / "1m",
-        ROOT / "docs" / "study" / "walker2d-1m" / "runs",
-        5,
-        ("Walker2d-v5",),
-        ROOT / "docs" / "study" / "walker2d-1m" / "trained.md",
+        AGENTS / "1m", load_plan(ROOT / "docs/study/walker2d-1m/plan.toml"), ROOT / "docs/study/walker2d-1m/trained.md"
     ),
 )
-LABELS = ("dpsac", "sac")
 
 
 def folders(agents: AgentSet) -> list[Path]:
@@ -74,7 +65,7 @@ def finished_sets(agents: AgentSet) -> dict[str, list[Path]]:
             ended[key] = ended.get(key, 0) + (state in ("done", "diverged"))
             if state == "done" and records == agents.records:
                 finished.setdefault(key, []).append(s.parent)
-    return {key: runs for key, runs in finished.items() if ended[key] == agents.seeds}
+    return {key: runs for key, runs in finished.items() if ended[key] == len(agents.plan.seeds)}
 
 
 def lower_median_seed(runs: list[Path]) -> int:
@@ -102,7 +93,7 @@ def test_each_agent_is_the_median_seed_of_a_finished_set_and_all_are_there_once_
         prefix = re.escape(agents.folder.relative_to(AGENTS.parent).as_posix())
         listed = re.findall(rf"\| `{prefix}/([^`/]+/[^`/]+)` \|", agents.page.read_text())
         assert listed == names, (listed, names)
-        if len(sets) == len(agents.tasks) * len(LABELS):
+        if len(sets) == len(agents.plan.tasks) * len(agents.plan.labels):
             assert names == sorted({*agents.others, *sets})
     for d in folders(agents):
         assert sorted(p.name for p in d.iterdir()) == [
