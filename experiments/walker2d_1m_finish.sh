@@ -23,13 +23,8 @@ PLAN=docs/study/walker2d-1m/plan.toml
 PAGE=docs/study/walker2d-1m
 PY=.venv/bin/python
 [ -x "$PY" ] || bash scripts/setup.sh
-status=$(.venv/bin/dpsac study status "$PLAN")
-grep -q '^10 of 10 runs done and committed' <<<"$status" || {
-  echo "walker2d_1m_finish: not every run is committed yet; bash experiments/walker2d_1m.sh goes on:" >&2
-  echo "$status" >&2
-  exit 1
-}
 export DPSAC_CACHE_DIR=${DPSAC_CACHE_DIR:-$ROOT/cache} JAX_PLATFORMS=cpu
+# first, as it refuses (naming a run not yet committed) before every run is: nothing after it is made before then
 .venv/bin/dpsac study report "$PLAN" --out "$PAGE" --readme README.md
 "$PY" experiments/make_trained.py "$PAGE/runs" --policies "$ROOT/runs" --retrain "$ROOT/retrain" --keep-unmatched \
   --out trained/1m --page "$PAGE/trained.md" \
