@@ -406,7 +406,7 @@ import gymnasium as gym
 from dpsac import load_policy
 
 policy = load_policy("{example}")
-env = gym.make("{first['task']}")
+env = gym.make("{first["task"]}")
 obs, _ = env.reset(seed=0)
 action = policy(obs)
 ```
